@@ -1,0 +1,39 @@
+"""Error flags carried through the scan and the exception the host raises from them."""
+
+from __future__ import annotations
+
+import enum
+
+
+class Flag(enum.IntFlag):
+    NAN = 1
+    DENSITY = 2
+    TIME_STEP = 4
+    LEFT_BOX = 8
+    WALL_CROSSING = 16
+    NEIGHBOR_OVERFLOW = 32
+    PENETRATION = 64
+
+
+DESCRIPTION = {
+    Flag.NAN: "non-finite position, velocity or density",
+    Flag.DENSITY: "density outside the allowed range",
+    Flag.TIME_STEP: "time step above its stability limit",
+    Flag.LEFT_BOX: "particle left the neighbour-search box",
+    Flag.WALL_CROSSING: "fluid particle crossed a wall",
+    Flag.NEIGHBOR_OVERFLOW: "neighbour list overflow could not be recovered",
+    Flag.PENETRATION: "particle penetrated a wall",
+}
+
+
+def describe(flags: int) -> str:
+    return "; ".join(DESCRIPTION[f] for f in Flag if flags & f) or "none"
+
+
+class SimulationError(RuntimeError):
+    """Raised by the host driver when a flag is set; names the step, time, particle and cause."""
+
+    def __init__(self, flags: int, step: int, time: float, particle: int):
+        self.flags, self.step, self.time, self.particle = int(flags), int(step), float(time), int(particle)
+        super().__init__(f"simulation stopped at step {self.step} (t = {self.time:.6g} s), particle {self.particle}: "
+                         f"{describe(self.flags)}")

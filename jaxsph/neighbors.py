@@ -1,0 +1,107 @@
+"""Neighbour lists from ``jax_md.partition.neighbor_list``: allocation (single and batched), growth on overflow.
+
+jax-md facts this module handles (jax-md 0.2.29):
+- ``allocate`` runs on the host only (not under jit/vmap); updates run inside the scanned step.
+- ``did_buffer_overflow`` is a sticky bitmask; on overflow neighbours are dropped silently, so the runner checks
+  it after every chunk and re-runs the chunk with a list grown geometrically (``grow``).
+- A box side below 3 (cutoff + skin) disables the cell list (O(N^2)); ``make`` warns.
+- For vmap every member needs the same static capacities: ``allocate_batch`` sizes each member on the host
+  and rebuilds all with the worst case.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax_md import partition, space
+
+
+class NeighborSpec(NamedTuple):
+    """Static description of a neighbour search: box (m) per axis, cutoff and skin (m), periodicity."""
+    box: tuple
+    cutoff: float
+    skin: float
+    periodic: bool = False
+    capacity_multiplier: float = 1.25
+
+
+def displacement_fn(spec: NeighborSpec):
+    box = jnp.asarray(spec.box)
+    disp, _ = space.periodic(box) if spec.periodic else space.free()
+    return disp
+
+
+def make(spec: NeighborSpec):
+    """jax-md NeighborListFns for the spec (Dense format)."""
+    box = np.asarray(spec.box, dtype=float)
+    if np.any(box < 3.0 * (spec.cutoff + spec.skin)):
+        warnings.warn(f"neighbour box {tuple(box)} is under 3*(cutoff+skin)={3 * (spec.cutoff + spec.skin):.4g} "
+                      "on some axis: jax-md falls back to an O(N^2) search", stacklevel=2)
+    return partition.neighbor_list(displacement_fn(spec), jnp.asarray(box), spec.cutoff,
+                                   dr_threshold=spec.skin, capacity_multiplier=spec.capacity_multiplier,
+                                   format=partition.Dense)
+
+
+def _rebuild_with(fn, pos, template, spec: NeighborSpec, max_occupancy=None, cell_capacity=None):
+    """A full rebuild of ``template`` at ``pos`` with the given static capacities (forced past the skin test)."""
+    occ = template.max_occupancy if max_occupancy is None else int(max_occupancy)
+    n = pos.shape[0]
+    t = dataclasses.replace(
+        template,
+        idx=jnp.full((n, occ), n, jnp.int32),
+        max_occupancy=occ,
+        cell_list_capacity=template.cell_list_capacity if cell_capacity is None else int(cell_capacity),
+        reference_position=pos + jnp.asarray([0.5 * spec.box[0]] + [0.0] * (pos.shape[1] - 1), pos.dtype),
+    )
+    return fn.update(pos, t)
+
+
+def allocate(fn, pos, spec: NeighborSpec, extra_capacity: int = 0, capacity: int | None = None):
+    """Allocate on the host; ``capacity`` forces the per-particle slot count (used to test overflow)."""
+    nbrs = fn.allocate(pos, extra_capacity=extra_capacity)
+    if capacity is not None:
+        nbrs = _rebuild_with(fn, pos, nbrs, spec, max_occupancy=capacity)
+    return nbrs
+
+
+def overflowed(nbrs) -> bool:
+    return bool(np.any(np.asarray(nbrs.did_buffer_overflow)))
+
+
+def grow(fn, pos, spec: NeighborSpec, old, factor: float = 2.0):
+    """Re-allocate at ``pos`` with at least ``factor`` times the old capacity (geometric growth)."""
+    fresh = fn.allocate(pos)
+    occ = max(fresh.max_occupancy, int(np.ceil(factor * old.max_occupancy)))
+    cell = fresh.cell_list_capacity
+    if cell is not None and old.cell_list_capacity is not None:
+        cell = max(cell, int(np.ceil(factor * old.cell_list_capacity)))
+    occ = min(occ, pos.shape[0] - 1) if pos.shape[0] > 1 else occ
+    return _rebuild_with(fn, pos, fresh, spec, max_occupancy=occ, cell_capacity=cell)
+
+
+def allocate_batch(fn, pos_batch, spec: NeighborSpec, extra_capacity: int = 0):
+    """One neighbour list per batch member, all with the worst-case capacities, stacked along axis 0."""
+    pos_batch = jnp.asarray(pos_batch)
+    singles = [fn.allocate(pos_batch[b], extra_capacity=extra_capacity) for b in range(pos_batch.shape[0])]
+    occ = max(s.max_occupancy for s in singles)
+    cells = [s.cell_list_capacity for s in singles if s.cell_list_capacity is not None]
+    cell = max(cells) if cells else None
+    members = [_rebuild_with(fn, pos_batch[b], singles[0], spec, max_occupancy=occ, cell_capacity=cell)
+               for b in range(pos_batch.shape[0])]
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members)
+
+
+def grow_batch(fn, pos_batch, spec: NeighborSpec, old, factor: float = 2.0):
+    members = [grow(fn, pos_batch[b], spec, jax.tree_util.tree_map(lambda x: x[b], old), factor)
+               for b in range(pos_batch.shape[0])]
+    occ = max(m.max_occupancy for m in members)
+    cells = [m.cell_list_capacity for m in members if m.cell_list_capacity is not None]
+    cell = max(cells) if cells else None
+    members = [_rebuild_with(fn, pos_batch[b], members[0], spec, max_occupancy=occ, cell_capacity=cell)
+               for b in range(pos_batch.shape[0])]
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members)

@@ -1,0 +1,267 @@
+"""The scanned runner: steps in chunks under ``lax.scan``, flags carried through, neighbour overflow recovered.
+
+Two entry points share one step body:
+- ``rollout``: a pure function (jit, vmap and grad through it) running ``n_steps`` with a pre-sized neighbour
+  list; reverse-mode memory options ``checkpoint = "none" | "step" | "nested"`` (nested: chunks of about
+  sqrt(n_steps) steps, each chunk and each step rematerialised, memory ~ sqrt(n_steps) states).
+- ``simulate``: the host driver.  It runs segments (one jit call each, a scan over chunks of steps), checks
+  the neighbour list after every chunk and, on overflow, re-runs that chunk from its start state with a list
+  grown geometrically; raises ``SimulationError`` on a flag; records only what ``observe`` returns every step
+  and full frames every ``frame_every`` steps; shows a progress bar.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from jaxsph import neighbors as nb
+from jaxsph.flags import Flag, SimulationError
+
+FATAL_DEFAULT = int(Flag.NAN | Flag.DENSITY | Flag.TIME_STEP | Flag.LEFT_BOX | Flag.WALL_CROSSING)
+
+
+class Health(NamedTuple):
+    flags: jax.Array  # int32 bitmask of every flag raised so far
+    step: jax.Array  # first step at which a fatal flag was raised (-1: none)
+    particle: jax.Array  # the offending particle at that step
+    first_flags: jax.Array  # the fatal flags raised at that step
+    crossings: jax.Array  # largest number of fluid particles inside walls at any step
+
+
+def healthy() -> Health:
+    z = jnp.zeros((), jnp.int32)
+    return Health(z, z - 1, z - 1, z, z)
+
+
+class Carry(NamedTuple):
+    state: object
+    nbrs: object
+    health: Health
+    k: jax.Array  # steps done
+    overflow: jax.Array  # bool: the neighbour list overflowed in a chunk that was then not applied
+
+
+def _body(model, params, consts, observe, fatal, k_end=None):
+    """One step: neighbour update, physics step, flags, observables."""
+
+    def advance(carry: Carry):
+        nbrs = carry.nbrs.update(carry.state.pos)
+        state = model.step(carry.state, nbrs, params, consts)
+        flags, part, cross = model.check(state, params, consts)
+        h = carry.health
+        first = (h.step < 0) & ((flags & fatal) != 0)
+        health = Health(h.flags | flags, jnp.where(first, carry.k, h.step), jnp.where(first, part, h.particle),
+                        jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
+        return Carry(state, nbrs, health, carry.k + 1, carry.overflow)
+
+    def body(carry: Carry, _):
+        if k_end is None:
+            new = advance(carry)
+        else:
+            new = lax.cond(carry.k < k_end, advance, lambda c: c, carry)
+        obs = observe(new.state, params, consts) if observe is not None else ()
+        return new, obs
+
+    return body
+
+
+def _overflowed(nbrs):
+    return jnp.any(nbrs.did_buffer_overflow)
+
+
+def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optional[Callable] = None,
+            checkpoint: str = "none", chunk: Optional[int] = None, fatal: int = FATAL_DEFAULT):
+    """Run ``n_steps`` (static) and return (final state, observables stacked over steps, health, nbrs).
+
+    Pure and differentiable; the caller checks ``nbrs.did_buffer_overflow`` (``simulate_fixed`` does).
+    """
+    body = _body(model, params, consts, observe, fatal)
+    if checkpoint in ("step", "nested"):
+        body = jax.checkpoint(body, prevent_cse=False)
+    carry = Carry(state0, nbrs0, healthy(), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    if checkpoint == "nested":
+        chunk = chunk or max(1, int(round(math.sqrt(n_steps))))
+        n_chunks, rest = divmod(n_steps, chunk)
+
+        @jax.checkpoint
+        def chunk_fn(c, _):
+            return lax.scan(body, c, None, length=chunk)
+
+        carry, obs = lax.scan(chunk_fn, carry, None, length=n_chunks)
+        obs = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), obs)
+        if rest:
+            carry, obs2 = lax.scan(body, carry, None, length=rest)
+            obs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), obs, obs2)
+    elif checkpoint in ("none", "step"):
+        carry, obs = lax.scan(body, carry, None, length=n_steps)
+    else:
+        raise ValueError(f"checkpoint: unknown '{checkpoint}', allowed: none, step, nested")
+    return carry.state, obs, carry.health, carry.nbrs
+
+
+def raise_on(health: Health, dt: float, fatal: int = FATAL_DEFAULT):
+    """Turn a fatal flag into a ``SimulationError`` naming step, time and particle."""
+    h = jax.device_get(health)
+    step = int(np.asarray(h.step).max()) if np.ndim(h.step) else int(h.step)
+    if step >= 0:
+        if np.ndim(h.step):
+            b = int(np.argmax(np.asarray(h.step) >= 0))
+            raise SimulationError(int(h.first_flags[b]), int(h.step[b]), (int(h.step[b]) + 1) * float(np.ravel(dt)[b]),
+                                  int(h.particle[b]))
+        raise SimulationError(int(h.first_flags), step, (step + 1) * float(dt), int(h.particle))
+
+
+class RunResult(NamedTuple):
+    state: object
+    observables: dict  # name -> (n_steps, ...) numpy array
+    times: np.ndarray  # (n_steps,) s, time after each step
+    frames: list  # (time, {field: array}) every frame_every steps
+    health: Health
+    n_steps: int
+    wall_time_s: float  # run time without compilation
+    compile_time_s: float
+    capacity: int  # neighbour slots per particle at the end
+    regrows: int  # neighbour-list re-allocations after overflow
+
+
+def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Callable] = None,
+             frame_every: int = 0, frame_fields: Optional[Callable] = None, chunk: int = 50,
+             capacity: Optional[int] = None, progress: bool = True, fatal: int = FATAL_DEFAULT,
+             on_frame: Optional[Callable] = None, segment_steps: Optional[int] = None) -> RunResult:
+    """Host driver for one run (see module doc).  ``capacity`` forces the initial neighbour slots per particle."""
+    fn = nb.make(model.spec)
+    nbrs = nb.allocate(fn, state0.pos, model.spec, capacity=capacity)
+    seg = frame_every if frame_every else (segment_steps or min(n_steps, 20 * chunk))
+    seg = max(chunk, int(math.ceil(seg / chunk)) * chunk)
+    n_chunks = seg // chunk
+
+    def segment(carry: Carry, params, consts, k_end):
+        body = _body(model, params, consts, observe, fatal, k_end)
+
+        def chunk_fn(c: Carry, _):
+            def go(c0):
+                new, obs = lax.scan(body, c0, None, length=chunk)
+                bad = _overflowed(new.nbrs)
+                out = jax.tree_util.tree_map(lambda a, b: jnp.where(bad, a, b), c0._replace(overflow=bad), new)
+                return out, obs
+
+            def skip(c0):
+                obs = jax.eval_shape(lambda: lax.scan(body, c0, None, length=chunk)[1])
+                return c0, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), obs)
+
+            stop = c.overflow | (c.health.step >= 0) | (c.k >= k_end)
+            return lax.cond(stop, skip, go, c)
+
+        carry, obs = lax.scan(chunk_fn, carry, None, length=n_chunks)
+        return carry, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), obs)
+
+    carry = Carry(state0, nbrs, healthy(), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    compile_time = 0.0
+    compiled = {}
+
+    def get_compiled(carry):
+        key = (carry.nbrs.max_occupancy, carry.nbrs.cell_list_capacity)
+        nonlocal compile_time
+        if key not in compiled:
+            t0 = time.perf_counter()
+            compiled[key] = jax.jit(segment).lower(carry, params, consts, jnp.int32(0)).compile()
+            compile_time += time.perf_counter() - t0
+        return compiled[key]
+
+    dt = float(np.asarray(params.dt))
+    obs_chunks, frames, regrows = [], [], 0
+    if frame_every and frame_fields is not None:
+        frames.append((0.0, frame_fields(state0, params, consts)))
+        if on_frame:
+            on_frame(0, frames[-1])
+    bar = _progress(n_steps, dt, progress)
+    wall = 0.0
+    done = 0
+    while done < n_steps:
+        k_end = min(n_steps, (done // seg + 1) * seg)
+        f = get_compiled(carry)
+        t0 = time.perf_counter()
+        carry, obs = f(carry, params, consts, jnp.int32(k_end))
+        carry.k.block_until_ready()
+        wall += time.perf_counter() - t0
+        new_done = int(carry.k)
+        if new_done > done:
+            obs_chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x[: new_done - done]), obs))
+        if bar:
+            bar.update(new_done - done)
+        done = new_done
+        raise_on(carry.health, dt, fatal)
+        if bool(carry.overflow):
+            regrows += 1
+            grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs)
+            carry = carry._replace(nbrs=grown, overflow=jnp.zeros((), bool))
+            continue
+        if frame_every and frame_fields is not None and done % frame_every == 0 or (done == n_steps and frame_every):
+            if frame_fields is not None:
+                frames.append((done * dt, frame_fields(carry.state, params, consts)))
+                if on_frame:
+                    on_frame(done, frames[-1])
+    if bar:
+        bar.close()
+    obs_all = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *obs_chunks) if obs_chunks else {}
+    times = dt * np.arange(1, n_steps + 1)
+    return RunResult(carry.state, obs_all, times, frames, jax.device_get(carry.health), n_steps, wall, compile_time,
+                     carry.nbrs.max_occupancy, regrows)
+
+
+def _progress(n_steps, dt, enabled):
+    if not enabled or n_steps < 200:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+
+    class Bar(tqdm):
+        @property
+        def format_dict(self):
+            d = super().format_dict
+            d["postfix"] = f"t={d['n'] * dt:.4g}s"
+            return d
+
+    return Bar(total=n_steps, unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=1.0)
+
+
+def simulate_fixed(model, params, state0, consts, n_steps, observe=None, checkpoint="none", headroom=1.5,
+                   batched=False, max_regrows=6):
+    """Jitted ``rollout`` with a neighbour list sized on the host; re-run with a grown list on overflow.
+
+    ``batched``: leading axis of params/state0/consts is a batch; all members run in ONE vmapped jit.
+    Returns (state, observables, health, nbrs).
+    """
+    fn = nb.make(model.spec)
+    if batched:
+        nbrs = nb.allocate_batch(fn, state0.pos, model.spec, extra_capacity=0)
+    else:
+        nbrs = nb.allocate(fn, state0.pos, model.spec)
+    nbrs = _with_headroom(fn, state0.pos, model.spec, nbrs, headroom, batched)
+
+    def run(p, s, c, n):
+        return rollout(model, p, s, c, n, n_steps, observe, checkpoint)
+
+    f = jax.jit(jax.vmap(run) if batched else run)
+    for _ in range(max_regrows + 1):
+        out = f(params, state0, consts, nbrs)
+        if not bool(jnp.any(out[3].did_buffer_overflow)):
+            return out
+        nbrs = (nb.grow_batch if batched else nb.grow)(fn, state0.pos, model.spec, nbrs)
+    raise SimulationError(int(Flag.NEIGHBOR_OVERFLOW), n_steps, float("nan"), -1)
+
+
+def _with_headroom(fn, pos, spec, nbrs, headroom, batched):
+    if headroom <= 1.0:
+        return nbrs
+    return (nb.grow_batch if batched else nb.grow)(fn, pos, spec, nbrs, factor=headroom)

@@ -1,0 +1,1 @@
+"""Scenes: each module gives a typed config dataclass and ``build(config) -> Setup``."""

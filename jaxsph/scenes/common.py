@@ -1,0 +1,114 @@
+"""Settings shared by the SPH scenes, and the ``Setup`` a scene's ``build`` returns."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple, Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import eos
+from jaxsph.config import ConfigError, setting
+from jaxsph.integrate import choose_dt
+from jaxsph.params import SPHParams
+from jaxsph.sph.physics import Physics
+from jaxsph.sph.state import Consts, State
+
+
+@dataclass(frozen=True)
+class SPHSettings:
+    dp: float = setting(0.01, "m", 0.0, None, "particle spacing")
+    t_end: float = setting(1.0, "s", 0.0, None, "end time")
+    rho0: float = setting(1000.0, "kg/m^3", 0.0, None, "reference density")
+    c0: Optional[float] = setting(None, "m/s", 0.0, None, "sound speed (auto: 10 x the reference speed)")
+    c0_factor: float = setting(10.0, "-", 0.0, None, "auto sound speed = c0_factor x reference speed")
+    gamma: float = setting(7.0, "-", 0.0, None, "Tait exponent")
+    eos: str = setting("tait", choices=("tait", "linear"), doc="equation of state")
+    kernel: str = setting("wendland_c2", choices=("cubic", "cubic_h", "wendland_c2", "quintic"), doc="kernel")
+    h_factor: float = setting(1.3, "-", 0.5, 3.0, "smoothing length h = h_factor dp")
+    viscosity: str = setting("artificial", choices=("artificial", "laminar", "none"), doc="viscosity model")
+    alpha: float = setting(0.02, "-", 0.0, 10.0, "artificial viscosity", lo_open=False)
+    nu: float = setting(1.0e-6, "m^2/s", 0.0, None, "kinematic viscosity (laminar)")
+    density_diffusion: bool = setting(True, doc="delta-SPH density diffusion")
+    delta: float = setting(0.1, "-", 0.0, 1.0, "delta-SPH coefficient", lo_open=False)
+    xsph: bool = setting(False, doc="XSPH velocity correction (001 eq. 18)")
+    eps_xsph: float = setting(0.5, "-", 0.0, 1.0, "XSPH epsilon", lo_open=False)
+    wall: str = setting("dummy", choices=("dummy", "repulsive"), doc="wall model")
+    wall_coef: float = setting(0.01, "-", 0.0, None, "repulsive wall strength A = wall_coef c0^2/h")
+    g: float = setting(9.81, "m/s^2", 0.0, None, "gravity", lo_open=False)
+    cfl: float = setting(0.25, "-", 0.0, 0.4, "time step factor dt = cfl h/(c0+v_ref)")
+    dt: Optional[float] = setting(None, "s", 0.0, None, "forced time step (auto when unset)")
+    dtype: str = setting("float32", choices=("float32", "float64"), doc="floating point precision")
+    seed_faithful: bool = setting(False, doc="the waterfall paper's settings: c=sqrt(gH), no viscosity, repulsive walls")
+
+
+class Setup(NamedTuple):
+    model: object
+    params: SPHParams
+    state0: State
+    consts: Consts
+    n_steps: int
+    meta: dict
+
+
+def physics_from(cfg: SPHSettings, **kw) -> Physics:
+    visc = None if cfg.viscosity == "none" else cfg.viscosity
+    base = dict(dim=2, dp=cfg.dp, h_factor=cfg.h_factor, kernel=cfg.kernel, eos=cfg.eos, viscosity=visc,
+                xsph=cfg.xsph, density_diffusion=cfg.density_diffusion, wall=cfg.wall)
+    base.update(kw)
+    return Physics(**base)
+
+
+def params_from(cfg: SPHSettings, physics: Physics, v_ref: float, **kw):
+    """SPHParams with the sound speed and time step resolved; returns (params, dt_auto_info)."""
+    c0 = cfg.c0 if cfg.c0 is not None else cfg.c0_factor * v_ref
+    nu = cfg.nu if physics.viscosity == "laminar" else None
+    dt = choose_dt(physics.h, c0, v_ref, cfg.g, nu, cfg.cfl, cfg.dt)
+    p = SPHParams(c0=c0, rho0=cfg.rho0, gamma=cfg.gamma, alpha=cfg.alpha, eps_xsph=cfg.eps_xsph, delta=cfg.delta,
+                  nu=cfg.nu, p_atm=0.0, g=cfg.g, body=kw.pop("body", 0.0), wall_coef=cfg.wall_coef, dt=dt)
+    return p._replace(**kw)
+
+
+def n_steps_for(t_end: float, dt: float) -> int:
+    n = int(math.ceil(t_end / dt - 1e-9))
+    if n < 1:
+        raise ConfigError(f"t_end: {t_end} s gives no step with dt = {dt:.3g} s")
+    return n
+
+
+def hydrostatic_density(physics: Physics, p: SPHParams, depth_below_surface):
+    """rho(P = rho0 g d) for the scene's EOS (start in equilibrium)."""
+    return eos.density(physics.eos, p.rho0 * p.g * depth_below_surface, p)
+
+
+def cast_state(state: State, consts: Consts, params: SPHParams, dtype):
+    dt = jnp.dtype(dtype)
+    st = State(*(None if x is None else jnp.asarray(x, dt) for x in state))
+    cs = Consts(jnp.asarray(consts.is_fluid, bool), None if consts.normal is None else jnp.asarray(consts.normal, dt))
+    return st, cs, SPHParams(*(jnp.asarray(v, dt) for v in params))
+
+
+def check_dtype(cfg):
+    if cfg.dtype == "float64":
+        import jax
+        if not jax.config.jax_enable_x64:
+            jax.config.update("jax_enable_x64", True)
+
+
+def fluid_count_error(n, what):
+    if n < 1:
+        raise ConfigError(f"dp: too coarse, the {what} holds no particle")
+    return n
+
+
+def frame_fields(physics):
+    """Per-frame particle fields for output: position, velocity, density, pressure, speed, kind."""
+    def fields(state, p, consts):
+        rho = state.rho if state.rho is not None else jnp.full(consts.is_fluid.shape, p.rho0)
+        prs = eos.pressure(physics.eos, rho, p)
+        return {"pos": np.asarray(state.pos), "vel": np.asarray(state.vel), "rho": np.asarray(rho),
+                "pressure": np.asarray(prs), "speed": np.asarray(jnp.linalg.norm(state.vel, axis=-1)),
+                "is_fluid": np.asarray(consts.is_fluid)}
+    return fields

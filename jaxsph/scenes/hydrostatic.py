@@ -1,0 +1,68 @@
+"""Hydrostatic tank: water at rest in a box with walls; after settling P(y) = rho0 g (H - y).
+
+Validation (issue 2): pressure along the depth within 2 % of rho0 g (H - y) below the top two particle rows,
+and max |v| < 0.01 sqrt(g H).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.config import setting
+from jaxsph.neighbors import NeighborSpec
+from jaxsph.scenes import geometry
+from jaxsph.scenes.common import (SPHSettings, Setup, cast_state, check_dtype, fluid_count_error,
+                                  hydrostatic_density, n_steps_for, params_from, physics_from)
+from jaxsph.sph.state import Consts, State
+from jaxsph.sph.step import make_model
+
+
+@dataclass(frozen=True)
+class HydrostaticConfig(SPHSettings):
+    depth: float = setting(0.3, "m", 0.0, None, "water depth H")
+    width: float = setting(0.3, "m", 0.0, None, "tank width")
+    t_end: float = setting(1.0, "s", 0.0, None, "end time")
+    dp: float = setting(0.01, "m", 0.0, None, "particle spacing")
+
+
+def build(cfg: HydrostaticConfig) -> Setup:
+    check_dtype(cfg)
+    ph = physics_from(cfg)
+    layers = int(math.ceil(ph.cutoff / cfg.dp))
+    v_ref = math.sqrt(2 * cfg.g * cfg.depth)
+    p = params_from(cfg, ph, v_ref)
+    fluid = geometry.lattice([0.0, 0.0], [cfg.width, cfg.depth], cfg.dp)
+    fluid_count_error(len(fluid), "tank")
+    wall, normal = geometry.box_walls([0.0, 0.0], [cfg.width, cfg.depth + 2 * ph.cutoff], cfg.dp, layers)
+    pos = np.concatenate([fluid, wall])
+    margin = layers * cfg.dp + ph.cutoff
+    origin = np.array([margin, margin])
+    pos = pos + origin
+    box = (cfg.width + 2 * margin, cfg.depth + 2 * margin + 2 * ph.cutoff)
+    is_fluid = np.arange(len(pos)) < len(fluid)
+    rho = np.asarray(hydrostatic_density(ph, p, np.where(is_fluid, cfg.depth - (pos[:, 1] - margin), 0.0)))
+    spec = NeighborSpec(box=box, cutoff=ph.cutoff, skin=0.3 * cfg.dp)
+
+    lo = origin
+    hi = origin + np.array([cfg.width, np.inf])
+
+    def outside(x):
+        return jnp.any(x < jnp.asarray(lo, x.dtype), -1) | (x[:, 0] > hi[0])
+
+    model = make_model(ph, spec, outside)
+    state = State(pos, np.zeros_like(pos), rho if ph.density == "continuity" else None)
+    consts = Consts(is_fluid, normal_all(is_fluid, normal) if ph.wall == "repulsive" else None)
+    state, consts, p = cast_state(state, consts, p, cfg.dtype)
+    n = n_steps_for(cfg.t_end, float(p.dt))
+    return Setup(model, p, state, consts, n, dict(origin=origin, n_fluid=int(is_fluid.sum()),
+                                                  n_wall=int((~is_fluid).sum()), v_ref=v_ref))
+
+
+def normal_all(is_fluid, wall_normals):
+    out = np.zeros((len(is_fluid), wall_normals.shape[1]))
+    out[~is_fluid] = wall_normals
+    return out

@@ -1,0 +1,56 @@
+"""The static description of which SPH terms a scene uses (hashable; changing it recompiles)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from jaxsph.kernels import get_kernel
+
+DENSITY = ("continuity", "summation")
+EOS = ("linear", "tait")
+VISCOSITY = (None, "artificial", "laminar")
+WALLS = (None, "dummy", "repulsive")
+
+
+@dataclass(frozen=True)
+class Physics:
+    """Which terms exist.  ``h = h_factor * dp``; the neighbour cutoff is the kernel support times h.
+
+    density: continuity (001 eq. 15) or summation (000); eos: linear (001 eq. 16) or tait; viscosity:
+    artificial (Monaghan 1992), laminar (Morris 1997) or None; xsph: 001 eq. 18; density_diffusion:
+    delta-SPH (Molteni & Colagrossi 2009 with hydrostatic correction); wall: dummy (Adami et al. 2012
+    pressure extrapolation), repulsive (001 eq. 24) or None; body: a body force along axis 0.
+    """
+    dim: int = 2
+    dp: float = 0.01
+    h_factor: float = 1.3
+    kernel: str = "wendland_c2"
+    density: str = "continuity"
+    eos: str = "tait"
+    viscosity: str | None = "artificial"
+    xsph: bool = False
+    density_diffusion: bool = True
+    wall: str | None = "dummy"
+    gravity: bool = True
+    body: bool = False
+    no_slip: bool = False
+    rho_range: tuple = (0.8, 1.25)
+
+    def __post_init__(self):
+        get_kernel(self.kernel)
+        for name, val, allowed in (("density", self.density, DENSITY), ("eos", self.eos, EOS),
+                                   ("viscosity", self.viscosity, VISCOSITY), ("wall", self.wall, WALLS)):
+            if val not in allowed:
+                raise ValueError(f"{name}: unknown '{val}', allowed: {', '.join(map(str, allowed))}")
+        if self.dim not in (1, 2, 3):
+            raise ValueError(f"dim: {self.dim} not allowed, use 1, 2 or 3")
+        if not self.dp > 0:
+            raise ValueError(f"dp: must be > 0 (got {self.dp})")
+
+    @property
+    def h(self) -> float:
+        return self.h_factor * self.dp
+
+    @property
+    def cutoff(self) -> float:
+        return get_kernel(self.kernel).support * self.h

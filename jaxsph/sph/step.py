@@ -1,0 +1,177 @@
+"""Compose the declared SPH terms into one pure step (leapfrog, 001 eqs. 19-23) and its health check.
+
+``make_model(physics, spec, outside=None)`` returns a ``Model`` whose ``step(state, nbrs, params, consts)``
+advances one time step: rates at (x_n, v_{n-1/2}, rho_n), then v_{n+1/2} = v_{n-1/2} + dt a_n,
+rho_{n+1} = rho_n + dt drho_n, x_{n+1} = x_n + dt (v_{n+1/2} + XSPH).  Only the terms ``physics`` declares
+are traced; walls (non-fluid particles) never move.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+from jax_md import space
+
+from jaxsph import eos
+from jaxsph.flags import Flag
+from jaxsph.kernels import get_kernel
+from jaxsph.neighbors import NeighborSpec, displacement_fn
+from jaxsph.pairs import gather_j, neighbor_pairs
+from jaxsph.sph import density, momentum, viscosity, walls, xsph
+from jaxsph.sph.physics import Physics
+from jaxsph.sph.state import Consts, State
+
+# The number of times each term has been traced, to show that undeclared terms never are.
+TRACE_COUNTS: dict = {}
+
+
+def _traced(name):
+    TRACE_COUNTS[name] = TRACE_COUNTS.get(name, 0) + 1
+
+
+class Model(NamedTuple):
+    physics: Physics
+    spec: NeighborSpec
+    step: Callable
+    rates: Callable
+    check: Callable
+    kind: str = "sph"
+
+
+def _nsum(v, mask):
+    mm = mask if v.ndim == 2 else mask[..., None]
+    return jnp.sum(jnp.where(mm, v, 0.0), axis=1)
+
+
+def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable] = None) -> Model:
+    """Build the step for ``physics``; ``outside(pos) -> (N,) bool`` marks fluid positions inside walls."""
+    ph = physics
+    kern = get_kernel(ph.kernel)
+    h, dim, dp = ph.h, ph.dim, ph.dp
+    disp = displacement_fn(spec)
+    _, shift = space.periodic(jnp.asarray(spec.box)) if spec.periodic else space.free()
+
+    def forces(state: State, nbrs, p, consts: Consts):
+        """Accelerations a (m/s^2), current P and rho, and the pair context reused by the density rate."""
+        fluid = consts.is_fluid
+        mass = p.rho0 * dp**dim
+        pairs = neighbor_pairs(disp, state.pos, nbrs.idx)
+        fluid_j = gather_j(fluid, pairs)
+        w = kern.w(pairs.r, h, dim)
+        grad_w = (kern.dw(pairs.r, h, dim) / pairs.r)[..., None] * pairs.dr
+        sph_mask = pairs.mask & fluid_j if ph.wall == "repulsive" else pairs.mask
+
+        if ph.density == "summation":
+            _traced("summation_density")
+            rho = mass * (_nsum(w, sph_mask) + kern.w(jnp.zeros(()), h, dim))
+        else:
+            rho = state.rho
+        prs = eos.pressure(ph.eos, rho, p)
+        vel = state.vel
+        vel_visc = vel
+        if ph.wall == "dummy":
+            _traced("dummy_wall")
+            rho_j, p_j, v_j = gather_j((rho, prs, vel), pairs)
+            sums = (_nsum(a, pairs.mask) for a in walls.extrapolation_pair(
+                pairs.dr, w, p_j, rho_j, v_j, fluid_j))
+            pw, vw = walls.dummy_wall_values(tuple(sums), p, fluid)
+            prs = jnp.where(fluid, prs, pw)
+            rho = jnp.where(fluid, rho, eos.density(ph.eos, pw, p))
+            if ph.no_slip:
+                vel_visc = jnp.where(fluid[:, None], vel, vw)
+
+        rho_i, p_i = rho[:, None], prs[:, None]
+        rho_j, p_j, v_j, vv_j = gather_j((rho, prs, vel, vel_visc), pairs)
+        v_i = vel[:, None]
+        acc = _nsum(momentum.pressure_pair(grad_w, p_i, p_j, rho_i, rho_j, mass), sph_mask)
+        if ph.viscosity == "artificial":
+            _traced("artificial_viscosity")
+            acc = acc + _nsum(viscosity.artificial_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, v_j, rho_i,
+                                                        rho_j, mass, p, h), sph_mask)
+        elif ph.viscosity == "laminar":
+            _traced("laminar_viscosity")
+            acc = acc + _nsum(viscosity.laminar_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, vv_j, rho_i,
+                                                     rho_j, mass, p, h), sph_mask)
+        if ph.wall == "repulsive":
+            _traced("repulsive_wall")
+            n_j = gather_j(consts.normal, pairs)
+            acc = acc + _nsum(walls.repulsive_pair(pairs.dr, n_j, ~fluid_j, p, h, dp), pairs.mask)
+        if ph.gravity:
+            acc = acc.at[:, -1].add(-p.g)
+        if ph.body:
+            acc = acc.at[:, 0].add(p.body)
+        acc = jnp.where(fluid[:, None], acc, 0.0)
+        return acc, prs, rho, (pairs, grad_w, w, fluid_j, sph_mask)
+
+    def density_rate(rho, vel, p, fluid, ctx):
+        """Continuity (+ diffusion) with the given velocities, on the pairs of ``forces``."""
+        pairs, grad_w, _, fluid_j, sph_mask = ctx
+        mass = p.rho0 * dp**dim
+        v_j, rho_j = gather_j((vel, rho), pairs)
+        drho = _nsum(density.continuity_pair(grad_w, vel[:, None], v_j, mass), sph_mask)
+        if ph.density_diffusion:
+            _traced("density_diffusion")
+            drho = drho + _nsum(density.diffusion_pair(pairs.dr, pairs.r[..., None], grad_w, rho[:, None], rho_j,
+                                                       mass, p, h), pairs.mask & fluid_j)
+        return jnp.where(fluid, drho, 0.0)
+
+    def rates(state: State, nbrs, p, consts: Consts):
+        """(a, drho/dt, P, rho) at the state's positions and velocities (diagnostics and tests)."""
+        acc, prs, rho, ctx = forces(state, nbrs, p, consts)
+        drho = density_rate(rho, state.vel, p, consts.is_fluid, ctx) if ph.density == "continuity" \
+            else jnp.zeros_like(rho)
+        return acc, drho, prs, rho
+
+    def step(state: State, nbrs, p, consts: Consts) -> State:
+        """Symplectic (staggered) leapfrog: the density is advanced with the NEW velocity v_{n+1/2}, so the
+        acoustic oscillation rho <-> v is integrated symplectically (forward Euler in both is unstable)."""
+        fluid = consts.is_fluid
+        acc, _, rho_now, ctx = forces(state, nbrs, p, consts)
+        pairs, _, w, fluid_j, _ = ctx
+        vel = jnp.where(fluid[:, None], state.vel + p.dt * acc, state.vel)
+        drift = vel
+        if ph.xsph:
+            _traced("xsph")
+            mass = p.rho0 * dp**dim
+            rho_j, v_j = gather_j((rho_now, vel), pairs)
+            drift = vel + _nsum(xsph.xsph_pair(w, vel[:, None], v_j, rho_now[:, None], rho_j, mass, p.eps_xsph),
+                                pairs.mask & fluid_j)
+        pos = jnp.where(fluid[:, None], shift(state.pos, p.dt * drift), state.pos)
+        if ph.density == "summation":
+            return State(pos, vel, None)
+        rho = state.rho + p.dt * density_rate(rho_now, vel, p, fluid, ctx)
+        return State(pos, vel, rho)
+
+    box = jnp.asarray(spec.box)
+
+    def check(state: State, p, consts: Consts):
+        """(flags bitmask, first offending particle) after a step."""
+        fluid = consts.is_fluid
+        rho = state.rho if state.rho is not None else jnp.full(fluid.shape, p.rho0)
+        bad = {}
+        finite = jnp.all(jnp.isfinite(state.pos), -1) & jnp.all(jnp.isfinite(state.vel), -1) & jnp.isfinite(rho)
+        bad[Flag.NAN] = ~finite
+        lo, hi = ph.rho_range
+        bad[Flag.DENSITY] = fluid & ((rho < lo * p.rho0) | (rho > hi * p.rho0))
+        if not spec.periodic:
+            bad[Flag.LEFT_BOX] = fluid & jnp.any((state.pos < 0.0) | (state.pos >= box), -1)
+        if outside is not None:
+            bad[Flag.WALL_CROSSING] = fluid & outside(state.pos)
+        vmax = jnp.max(jnp.where(fluid, jnp.linalg.norm(state.vel, axis=-1), 0.0))
+        cmax = jnp.max(jnp.where(fluid, eos.sound_speed(ph.eos, rho, p), 0.0))
+        dt_lim = 0.4 * h / (cmax + vmax)
+        if ph.viscosity == "laminar":
+            dt_lim = jnp.minimum(dt_lim, 0.25 * h * h / p.nu)
+        bad[Flag.TIME_STEP] = jnp.zeros(fluid.shape, bool).at[0].set(p.dt > dt_lim)
+        flags = jnp.zeros((), jnp.int32)
+        first = jnp.full((), -1, jnp.int32)
+        for flag, b in bad.items():
+            anyb = jnp.any(b)
+            flags = flags | jnp.where(anyb, jnp.int32(flag), 0)
+            first = jnp.where((first < 0) & anyb, jnp.argmax(b).astype(jnp.int32), first)
+        crossings = jnp.sum(bad.get(Flag.WALL_CROSSING, jnp.zeros((), bool)))
+        return flags, first, crossings
+
+    return Model(ph, spec, step, rates, check)
