@@ -26,7 +26,7 @@ class SPHSettings:
     c0_factor: float = setting(10.0, "-", 0.0, None, "auto sound speed = c0_factor x reference speed")
     gamma: float = setting(7.0, "-", 0.0, None, "Tait exponent")
     eos: str = setting("tait", choices=("tait", "linear"), doc="equation of state")
-    kernel: str = setting("wendland_c2", choices=("cubic", "cubic_h", "wendland_c2", "quintic"), doc="kernel")
+    kernel: str = setting("cubic", choices=("cubic", "cubic_h", "wendland_c2", "quintic"), doc="kernel")
     h_factor: float = setting(1.3, "-", 0.5, 3.0, "smoothing length h = h_factor dp")
     viscosity: str = setting("artificial", choices=("artificial", "laminar", "none"), doc="viscosity model")
     alpha: float = setting(0.02, "-", 0.0, 10.0, "artificial viscosity", lo_open=False)

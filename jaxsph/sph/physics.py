@@ -24,7 +24,7 @@ class Physics:
     dim: int = 2
     dp: float = 0.01
     h_factor: float = 1.3
-    kernel: str = "wendland_c2"
+    kernel: str = "cubic"
     density: str = "continuity"
     eos: str = "tait"
     viscosity: str | None = "artificial"

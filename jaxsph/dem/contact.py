@@ -1,0 +1,219 @@
+"""Scalar DEM contact laws: normal force from overlap and overlap rate, tangential Cundall-Strack spring.
+
+Conventions (SI units):
+- overlap ``delta = R_i + R_j - r`` (m, > 0 in contact), overlap rate ``ddot = -(v_i - v_j) . n`` (m/s, > 0 while
+  approaching), ``n = (x_i - x_j) / r``; the returned normal force magnitude ``fn`` (N) pushes i along +n.
+- effective quantities: E* = 1 / ((1 - nu_i^2)/E_i + (1 - nu_j^2)/E_j), R* = R_i R_j / (R_i + R_j), m* likewise
+  (a wall or a fixed particle has infinite radius / mass: R* = R_i, m* = m_i).
+- laws: ``linear``  fn = k delta + 2 zeta sqrt(m* k) ddot   (zeta = -ln e / sqrt(ln^2 e + pi^2), i.e.
+  gamma = -2 ln e sqrt(m* k / (ln^2 e + pi^2)));
+  ``hertz`` fn = 4/3 E* sqrt(R*) delta^1.5 + a sqrt(S_n m*) ddot, S_n = 2 E* sqrt(R* delta),
+  a = -2 sqrt(5/6) beta, beta = ln e / sqrt(ln^2 e + pi^2) (Tsuji-type damping; velocity-independent e).
+- No attractive force: fn is clipped at 0, so particles separate when the force vanishes (before delta = 0).
+
+Restitution convention.  The measured coefficient is e = (separation normal speed after the contact) /
+(approach normal speed before it), with the clipped (non-attractive) force.  Clipping raises the measured e
+above the input of the textbook formulas (Hertz: 0.2 -> 0.33).  With ``damping="calibrated"`` (default) the
+damping coefficient is chosen so that the measured e equals the input: a table of measured e against the
+dimensionless damping coefficient (zeta for ``linear``, a for ``hertz``; both laws have a velocity- and
+stiffness-independent e) is integrated once on the host with scipy (rtol 1e-10) and inverted by ``jnp.interp``
+(traced, so vmap/grad over e work).  With ``damping="formula"`` the textbook formulas are used unchanged.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+SQRT56 = math.sqrt(5.0 / 6.0)
+
+
+def effective(a, b):
+    """1 / (1/a + 1/b) (effective radius or mass); a or b may be inf."""
+    return 1.0 / (1.0 / a + 1.0 / b)
+
+
+def e_star(E1, nu1, E2, nu2):
+    """Effective Young's modulus E* (Pa)."""
+    return 1.0 / ((1.0 - nu1 * nu1) / E1 + (1.0 - nu2 * nu2) / E2)
+
+
+def beta_of(e):
+    """beta = ln e / sqrt(ln^2 e + pi^2) (<= 0)."""
+    le = jnp.log(e)
+    return le / jnp.sqrt(le * le + jnp.pi ** 2)
+
+
+def formula_damping(law: str, e):
+    """The dimensionless damping coefficient of the textbook formula: zeta (linear) or a (hertz)."""
+    b = beta_of(e)
+    return -b if law == "linear" else -2.0 * SQRT56 * b
+
+
+# ----------------------------------------------------------------------------------------------------- calibration
+
+def _rhs(law, c):
+    # dimensionless: m* = 1, linear k = 1; hertz E* sqrt(R*) = 1.  y = (delta, ddot)
+    def f(t, y):
+        d, v = y
+        if law == "linear":
+            fn = d + 2.0 * c * v
+        else:
+            dd = max(d, 0.0)
+            fn = 4.0 / 3.0 * dd ** 1.5 + c * math.sqrt(2.0 * math.sqrt(dd)) * v
+        return [v, -max(fn, 0.0)]
+    return f
+
+
+def _force(law, c, d, v):
+    if law == "linear":
+        return d + 2.0 * c * v
+    dd = max(d, 0.0)
+    return 4.0 / 3.0 * dd ** 1.5 + c * math.sqrt(2.0 * math.sqrt(dd)) * v
+
+
+def measured_restitution(law: str, c: float) -> float:
+    """Measured e (clipped force) for dimensionless damping c, by an accurate ODE solve (host, float64)."""
+    from scipy.integrate import solve_ivp
+    if c == 0.0:
+        return 1.0
+
+    def ev_force(t, y):
+        return _force(law, c, y[0], y[1]) if t > 1e-9 else 1.0
+    ev_force.terminal = True
+    ev_force.direction = -1
+
+    def ev_sep(t, y):
+        return y[0] if t > 1e-9 else 1.0
+    ev_sep.terminal = True
+    ev_sep.direction = -1
+    sol = solve_ivp(_rhs(law, c), (0.0, 200.0), [0.0, 1.0], events=[ev_force, ev_sep], rtol=1e-11, atol=1e-13,
+                    max_step=0.01, method="DOP853")
+    return float(-sol.y[1, -1])
+
+
+def compute_table(law: str, n: int = 400, cmax: float = 12.0):
+    """(damping coefficients c, measured e), e decreasing in c (host, about 15 s per law)."""
+    c = np.concatenate([[0.0], np.geomspace(1e-4, cmax, n)])
+    e = np.array([measured_restitution(law, float(x)) for x in c])
+    return c, np.minimum.accumulate(e)  # monotone (it is, up to solver noise)
+
+
+@functools.lru_cache(maxsize=None)
+def calibration_table(law: str):
+    """The stored table (``_calibration.py``, written by ``python -m jaxsph.dem.contact``) or a fresh one."""
+    try:
+        from jaxsph.dem import _calibration
+        c, e = _calibration.TABLES[law]
+        return np.asarray(c), np.asarray(e)
+    except (ImportError, KeyError):
+        return compute_table(law)
+
+
+def calibrated_damping(law: str, e):
+    """Damping coefficient giving the measured restitution ``e`` (traced in e)."""
+    c, em = calibration_table(law)
+    return jnp.interp(e, jnp.asarray(em[::-1]), jnp.asarray(c[::-1]))
+
+
+def damping(law: str, e, mode: str = "calibrated"):
+    if mode == "formula":
+        return formula_damping(law, e)
+    if mode == "calibrated":
+        return calibrated_damping(law, e)
+    raise ValueError(f"damping: unknown '{mode}', allowed: calibrated, formula")
+
+
+# ------------------------------------------------------------------------------------------------------ the laws
+
+def _pos(x):
+    """x where x > 0 else 1 (safe base for fractional powers), and the mask."""
+    ok = x > 0.0
+    return jnp.where(ok, x, 1.0), ok
+
+
+def normal_force(law: str, delta, ddot, estar, rstar, mstar, k_lin, c):
+    """Clipped normal force magnitude (N) and the normal stiffness dF/d(delta) used by the tangential spring.
+
+    ``estar`` E* (Pa, hertz), ``k_lin`` spring stiffness (N/m, linear), ``c`` dimensionless damping coefficient.
+    Zero (with zero gradient) where delta <= 0.
+    """
+    d, ok = _pos(delta)
+    if law == "linear":
+        f = k_lin * d + 2.0 * c * jnp.sqrt(mstar * k_lin) * ddot
+        kn = k_lin * jnp.ones_like(d)
+    elif law == "hertz":
+        sr = jnp.sqrt(rstar)
+        q = jnp.sqrt(d)
+        sn = 2.0 * estar * sr * q  # S_n = 2 E* sqrt(R* delta)
+        f = 4.0 / 3.0 * estar * sr * d * q + c * jnp.sqrt(sn * mstar) * ddot
+        kn = sn
+    else:
+        raise ValueError(f"contact_law: unknown '{law}'")
+    return jnp.where(ok, jnp.maximum(f, 0.0), 0.0), jnp.where(ok, kn, 0.0)
+
+
+def tangential_force(hist, vt, n, fn, kn, contact, mu, kt_ratio, gt_ratio, mstar, dt):
+    """Cundall-Strack spring with a Coulomb limit.
+
+    ``hist`` (..., dim) the stored tangential spring displacement (m), ``vt`` tangential relative velocity at the
+    contact point (m/s), ``n`` contact normal, ``fn`` normal force, ``kn`` normal stiffness: k_t = kt_ratio kn,
+    damping gamma_t = 2 gt_ratio sqrt(m* k_t).  Returns (force on i (..., dim), new history).  The history is
+    projected onto the current tangent plane, reset outside contact, and rescaled while sliding so that
+    |k_t xi + gamma_t v_t| = mu fn.
+    """
+    h = hist - jnp.sum(hist * n, -1, keepdims=True) * n
+    h = h + vt * dt
+    kt = (kt_ratio * kn)[..., None]
+    gt = 2.0 * gt_ratio * jnp.sqrt(mstar[..., None] * kt)
+    ft = -kt * h - gt * vt
+    fmax = (mu * fn)[..., None]
+    s2 = jnp.sum(ft * ft, -1, keepdims=True)
+    big = s2 > fmax * fmax
+    norm = jnp.sqrt(jnp.where(big, s2, 1.0))
+    ft_lim = jnp.where(big, fmax * ft / norm, ft)
+    kt_safe = jnp.where(kt > 0.0, kt, 1.0)
+    h = jnp.where(big, -(ft_lim + gt * vt) / kt_safe, h)
+    c = contact[..., None]
+    return jnp.where(c, ft_lim, 0.0), jnp.where(c, h, 0.0)
+
+
+# -------------------------------------------------------------------------------------------------- Hertz oracle
+
+def hertz_oracle(estar, rstar, mstar, v):
+    """Chung & Ooi oracle: delta_max (m), F_max (N), t_c (s) for relative normal speed v."""
+    dmax = (15.0 * mstar * v * v / (16.0 * estar * math.sqrt(rstar))) ** 0.4
+    fmax = 4.0 / 3.0 * estar * math.sqrt(rstar) * dmax ** 1.5
+    tc = 2.87 * (mstar * mstar / (rstar * estar * estar * v)) ** 0.2
+    return dmax, fmax, tc
+
+
+def contact_time(law: str, estar, rstar, mstar, v, k_lin=None):
+    """Undamped contact duration (s): Hertz at speed v, or pi sqrt(m*/k) (linear)."""
+    if law == "linear":
+        return math.pi * math.sqrt(mstar / k_lin)
+    return hertz_oracle(estar, rstar, mstar, v)[2]
+
+
+def elastic_energy(law: str, delta, estar, rstar, k_lin):
+    """Energy stored in the normal spring (J): 8/15 E* sqrt(R*) delta^2.5 (hertz) or k delta^2 / 2 (linear)."""
+    d, ok = _pos(delta)
+    if law == "linear":
+        u = 0.5 * k_lin * d * d
+    else:
+        u = 8.0 / 15.0 * estar * jnp.sqrt(rstar) * d * d * jnp.sqrt(d)
+    return jnp.where(ok, u, 0.0)
+
+
+if __name__ == "__main__":  # regenerate the stored calibration table
+    import pathlib
+    out = ["\"\"\"Generated by ``python -m jaxsph.dem.contact``: measured restitution against damping.\"\"\"", "",
+           "TABLES = {"]
+    for law in ("linear", "hertz"):
+        c, e = compute_table(law)
+        out.append(f"    {law!r}: ({[float(x) for x in c]!r},\n     {[float(x) for x in e]!r}),")
+    out.append("}")
+    pathlib.Path(__file__).with_name("_calibration.py").write_text("\n".join(out) + "\n")

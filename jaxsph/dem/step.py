@@ -1,0 +1,340 @@
+"""The DEM step: contact forces on a jax-md neighbour list, analytic walls, velocity Verlet.
+
+``make_model(physics, spec)`` returns a ``Model`` (``spec``, ``step``, ``check``, ``forces``, ``energy``) for the
+generic runner (``jaxsph.run``).  ``physics`` (``DEMPhysics``) is the static, hashable description of which terms
+exist; every number is in the traced ``DEMParams`` so vmap / grad over e.g. the restitution need no rebuild.
+Terms the physics does not declare are never traced: without friction there is no tangential force, no
+rotation, and the state carries no tangential history (``omega``, ``alpha``, ``hist``, ``hist_j``, ``whist`` are
+None).
+
+Velocity Verlet (kick-drift-kick, one force evaluation per step), with the damping evaluated at the half-step
+velocity: v' = v_n + dt/2 a_n, x_{n+1} = x_n + dt v', a_{n+1} = F(x_{n+1}, v')/m, v_{n+1} = v' + dt/2 a_{n+1}
+(the same for omega with torques).  ``state.acc`` is the acceleration at ``state.pos``; scenes start without
+contacts so a_0 = g.
+
+Tangential history (Cundall-Strack) is kept in a per-particle contact table of ``max_contacts`` slots keyed by the
+partner's id (``hist_j``), independent of the neighbour list's slot order and capacity, so it survives
+rebuilds and regrowth: each step the table is matched against the current neighbour ids, advanced, and
+re-compacted to the contacts now active.  Wall histories are (N, walls, dim) arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+from jax_md import space
+
+from jaxsph.config import ConfigError
+from jaxsph.dem import contact as cl
+from jaxsph.dem import walls as wl
+from jaxsph.flags import Flag
+from jaxsph.neighbors import NeighborSpec, displacement_fn
+from jaxsph.pairs import gather_j, neighbor_pairs
+
+TRACE_COUNTS: dict = {}
+
+
+def _traced(name):
+    TRACE_COUNTS[name] = TRACE_COUNTS.get(name, 0) + 1
+
+
+class DEMPhysics(NamedTuple):
+    """Static description.  ``contact_law``: hertz | linear | impulse; ``damping``: calibrated | formula."""
+    dim: int = 3
+    contact_law: str = "hertz"
+    friction: bool = False
+    damping: str = "calibrated"
+    walls: tuple = ()  # tuple of walls.Plane
+    gravity: bool = True
+    max_contacts: int = 16
+
+
+class DEMParams(NamedTuple):
+    """Traced numbers (SI): time step, gravity, material, restitution, friction, stiffness."""
+    dt: float = 1e-6
+    g: float = 9.81
+    density: float = 2500.0
+    youngs: float = 1e9
+    poisson: float = 0.3
+    wall_youngs: float = 1e12
+    wall_poisson: float = 0.3
+    restitution: float = 0.5
+    wall_restitution: float = 0.5
+    friction: float = 0.0
+    wall_friction: float = 0.0
+    stiffness: float = 1e5  # linear law spring constant k (N/m)
+    kt_ratio: float = 2.0 / 7.0  # tangential / normal stiffness
+    tangential_damping: float = 0.0  # gamma_t = 2 tangential_damping sqrt(m* k_t)
+    dt_max: float = 1.0  # the refused-above time step (flag TIME_STEP when dt > dt_max)
+
+
+class State(NamedTuple):
+    pos: jax.Array  # (N, dim) m
+    vel: jax.Array  # (N, dim) m/s
+    acc: jax.Array  # (N, dim) m/s^2 at pos
+    omega: Optional[jax.Array] = None  # (N, 1 | 3) rad/s (friction only)
+    alpha: Optional[jax.Array] = None  # (N, 1 | 3) rad/s^2
+    hist: Optional[jax.Array] = None  # (N, C, dim) tangential spring displacement per stored contact (m)
+    hist_j: Optional[jax.Array] = None  # (N, C) partner id of each stored contact (N: empty)
+    whist: Optional[jax.Array] = None  # (N, W, dim) wall tangential springs
+
+
+class Consts(NamedTuple):
+    radius: jax.Array  # (N,) m
+    fixed: jax.Array  # (N,) bool: fixed wall particles
+
+
+class Model(NamedTuple):
+    physics: DEMPhysics
+    spec: NeighborSpec
+    step: Callable
+    check: Callable
+    forces: Callable
+    energy: Callable
+    kind: str = "dem"
+
+
+def n_rot(dim):
+    return 1 if dim == 2 else 3
+
+
+def cross_w(w, r):
+    """omega x r; omega (..., 1) in 2-D, (..., 3) in 3-D."""
+    if r.shape[-1] == 2:
+        return w[..., 0:1] * jnp.stack([-r[..., 1], r[..., 0]], -1)
+    return jnp.cross(w, r)
+
+
+def cross_r(r, f):
+    """r x f as (..., 1) in 2-D, (..., 3) in 3-D."""
+    if r.shape[-1] == 2:
+        return (r[..., 0] * f[..., 1] - r[..., 1] * f[..., 0])[..., None]
+    return jnp.cross(r, f)
+
+
+def mass_of(p: DEMParams, radius):
+    """Spheres in 2-D and 3-D (2-D discs move in a plane with a sphere's mass and inertia)."""
+    return p.density * (4.0 / 3.0) * jnp.pi * radius ** 3
+
+
+def initial_state(physics: DEMPhysics, pos, vel, n_walls=None, dtype=jnp.float32, g=9.81):
+    pos = jnp.asarray(pos, dtype)
+    n, dim = pos.shape
+    acc = jnp.zeros_like(pos)
+    if physics.gravity:
+        acc = acc.at[:, -1].set(-g)
+    st = State(pos, jnp.asarray(vel, dtype), acc)
+    if physics.friction and physics.contact_law != "impulse":
+        c = physics.max_contacts
+        st = st._replace(omega=jnp.zeros((n, n_rot(dim)), dtype), alpha=jnp.zeros((n, n_rot(dim)), dtype),
+                         hist=jnp.zeros((n, c, dim), dtype), hist_j=jnp.full((n, c), n, jnp.int32),
+                         whist=jnp.zeros((n, len(physics.walls), dim), dtype))
+    return st
+
+
+def _lookup(hist, hist_j, idx):
+    """History of each neighbour slot (N, K, dim) from the id-keyed table."""
+    n = idx.shape[0]
+    match = (idx[:, :, None] == hist_j[:, None, :]) & (idx[:, :, None] < n)
+    return jnp.einsum("nkc,ncd->nkd", match.astype(hist.dtype), hist)
+
+
+def _store(h, idx, contact, cap):
+    n = idx.shape[0]
+    rank = jnp.cumsum(contact, axis=1) - 1
+    slot = jnp.where(contact & (rank < cap), rank, cap)
+    rows = jnp.arange(n)[:, None]
+    hj = jnp.full((n, cap + 1), n, jnp.int32).at[rows, slot].set(jnp.where(contact, idx, n).astype(jnp.int32))
+    hh = jnp.zeros((n, cap + 1, h.shape[-1]), h.dtype).at[rows, slot].set(h)
+    return hh[:, :cap], hj[:, :cap]
+
+
+def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
+    ph = physics
+    law = ph.contact_law
+    if law not in ("hertz", "linear", "impulse"):
+        raise ConfigError(f"contact_law: unknown '{law}', allowed: hertz, linear, impulse")
+    if law == "impulse" and ph.friction:
+        raise ConfigError("friction: the impulse contact law is frictionless (set friction=0 or contact_law=hertz)")
+    rot = ph.friction
+    disp = displacement_fn(spec)
+    _, shift = space.periodic(jnp.asarray(spec.box)) if spec.periodic else space.free()
+    planes = ph.walls
+    spring_law = "hertz" if law == "impulse" else law
+
+    def props(p, c):
+        m = mass_of(p, c.radius)
+        inv = jnp.where(c.fixed, 0.0, 1.0 / m)
+        return m, inv
+
+    def pair_geometry(pos, vel, p, c, nbrs):
+        pairs = neighbor_pairs(disp, pos, nbrs.idx)
+        m, inv = props(p, c)
+        r_j, inv_j, v_j = gather_j((c.radius, inv, vel), pairs)
+        r_i = c.radius[:, None]
+        delta = r_i + r_j - pairs.r
+        contact = pairs.mask & (delta > 0.0)
+        n = pairs.dr / pairs.r[..., None]
+        vrel = vel[:, None, :] - v_j
+        inv_sum = inv[:, None] + inv_j
+        mstar = 1.0 / jnp.where(inv_sum > 0.0, inv_sum, 1.0)
+        rstar = r_i * r_j / (r_i + r_j)
+        return pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv
+
+    def forces(pos, vel, omega, hist, hist_j, whist, nbrs, p: DEMParams, c: Consts):
+        """Contact force (N, dim), torque, and the new histories."""
+        pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv = pair_geometry(pos, vel, p, c, nbrs)
+        estar = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
+        damp = cl.damping(spring_law, p.restitution, ph.damping)
+        ddot = -jnp.sum(vrel * n, -1)
+        fn, kn = cl.normal_force(spring_law, delta, ddot, estar, rstar, mstar, p.stiffness, damp)
+        fn = jnp.where(contact, fn, 0.0)
+        force = jnp.sum(fn[..., None] * n, axis=1)
+        torque = None
+        if rot:
+            _traced("tangential")
+            w_j = gather_j(omega, pairs)
+            vc = vrel - cross_w(r_i[..., None] * omega[:, None, :] + r_j[..., None] * w_j, n)
+            vt = vc - jnp.sum(vc * n, -1, keepdims=True) * n
+            h_old = _lookup(hist, hist_j, nbrs.idx)
+            ft, h_new = cl.tangential_force(h_old, vt, n, fn, kn, contact, p.friction, p.kt_ratio,
+                                            p.tangential_damping, mstar, p.dt)
+            force = force + jnp.sum(ft, axis=1)
+            torque = jnp.sum(cross_r(-r_i[..., None] * n, ft), axis=1)
+            hist, hist_j = _store(h_new, nbrs.idx, contact, ph.max_contacts)
+        if planes:
+            _traced("walls")
+            dw, nw, _ = wl.wall_geometry(planes, pos, c.radius)  # (N, W), (W, dim)
+            cw = dw > 0.0
+            nwb = jnp.broadcast_to(nw[None], (pos.shape[0],) + nw.shape)
+            vw = jnp.broadcast_to(vel[:, None, :], nwb.shape)
+            ddw = -jnp.sum(vw * nwb, -1)
+            ew = cl.e_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
+            dampw = cl.damping(spring_law, p.wall_restitution, ph.damping)
+            mw = jnp.broadcast_to(m[:, None], dw.shape)
+            rw = jnp.broadcast_to(c.radius[:, None], dw.shape)
+            fw, kw = cl.normal_force(spring_law, dw, ddw, ew, rw, mw, p.stiffness, dampw)
+            fw = jnp.where(cw, fw, 0.0)
+            force = force + jnp.sum(fw[..., None] * nwb, axis=1)
+            if rot:
+                vcw = vw - cross_w(rw[..., None] * omega[:, None, :], nwb)
+                vtw = vcw - jnp.sum(vcw * nwb, -1, keepdims=True) * nwb
+                ftw, whist = cl.tangential_force(whist, vtw, nwb, fw, kw, cw, p.wall_friction, p.kt_ratio,
+                                                 p.tangential_damping, mw, p.dt)
+                force = force + jnp.sum(ftw, axis=1)
+                torque = torque + jnp.sum(cross_r(-rw[..., None] * nwb, ftw), axis=1)
+        if law == "impulse":
+            force = jnp.zeros_like(force)
+        return force, torque, hist, hist_j, whist
+
+    def impulses(pos, vel, p, c, nbrs):
+        """The impulse form (000): approaching contacts get v_n -> -e v_n (pairs summed, Jacobi-style)."""
+        _traced("impulse")
+        pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv = pair_geometry(pos, vel, p, c, nbrs)
+        vn = jnp.sum(vrel * n, -1)
+        hit = contact & (vn < 0.0)
+        j = jnp.where(hit, -(1.0 + p.restitution) * mstar * vn, 0.0)
+        dv = jnp.sum(j[..., None] * n, axis=1) * inv[:, None]
+        if planes:
+            dw, nw, _ = wl.wall_geometry(planes, pos, c.radius)
+            vnw = vel @ nw.T
+            hitw = (dw > 0.0) & (vnw < 0.0)
+            jw = jnp.where(hitw, -(1.0 + p.wall_restitution) * vnw, 0.0)
+            dv = dv + jnp.where(c.fixed[:, None], 0.0, jw @ nw)
+        return vel + dv
+
+    def step(s: State, nbrs, p: DEMParams, c: Consts) -> State:
+        dt = p.dt
+        free = ~c.fixed[:, None]
+        vh = s.vel + 0.5 * dt * s.acc
+        pos = jnp.where(free, shift(s.pos, dt * vh), s.pos)
+        wh = s.omega + 0.5 * dt * s.alpha if rot else None
+        force, torque, hist, hist_j, whist = forces(pos, vh, wh, s.hist, s.hist_j, s.whist, nbrs, p, c)
+        m, inv = props(p, c)
+        acc = force * inv[:, None]
+        if ph.gravity:
+            acc = acc.at[:, -1].add(-p.g)
+        acc = jnp.where(free, acc, 0.0)
+        vel = vh + 0.5 * dt * acc
+        if law == "impulse":
+            vel = impulses(pos, vel, p, c, nbrs)
+        if not rot:
+            return State(pos, vel, acc)
+        inertia = 0.4 * m * c.radius ** 2
+        alpha = jnp.where(free, torque / inertia[:, None], 0.0)
+        omega = wh + 0.5 * dt * alpha
+        return State(pos, vel, acc, omega, alpha, hist, hist_j, whist)
+
+    box = jnp.asarray(spec.box)
+
+    def check(s: State, p: DEMParams, c: Consts):
+        bad = {Flag.NAN: ~(jnp.all(jnp.isfinite(s.pos), -1) & jnp.all(jnp.isfinite(s.vel), -1))}
+        if not spec.periodic:
+            bad[Flag.LEFT_BOX] = jnp.any((s.pos < 0.0) | (s.pos >= box.astype(s.pos.dtype)), -1)
+        if planes:
+            _, _, dist = wl.wall_geometry(planes, s.pos, c.radius)
+            bad[Flag.PENETRATION] = ~c.fixed & jnp.any(dist < 0.0, -1)
+        bad[Flag.TIME_STEP] = jnp.zeros(s.pos.shape[:1], bool).at[0].set(p.dt > p.dt_max)
+        flags = jnp.zeros((), jnp.int32)
+        first = jnp.full((), -1, jnp.int32)
+        for flag, b in bad.items():
+            anyb = jnp.any(b)
+            flags = flags | jnp.where(anyb, jnp.int32(flag), 0)
+            first = jnp.where((first < 0) & anyb, jnp.argmax(b).astype(jnp.int32), first)
+        return flags, first, jnp.zeros((), jnp.int32)
+
+    def energy(s: State, nbrs, p: DEMParams, c: Consts):
+        """(kinetic incl. rotational, elastic, gravitational) energy (J); elastic from the normal springs only."""
+        m, inv = props(p, c)
+        free = ~c.fixed
+        ke = 0.5 * jnp.sum(jnp.where(free, m * jnp.sum(s.vel ** 2, -1), 0.0))
+        if rot:
+            ke = ke + 0.5 * jnp.sum(jnp.where(free, 0.4 * m * c.radius ** 2 * jnp.sum(s.omega ** 2, -1), 0.0))
+        pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, _, _ = pair_geometry(s.pos, s.vel, p, c, nbrs)
+        estar = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
+        el = 0.5 * jnp.sum(jnp.where(contact, cl.elastic_energy(spring_law, delta, estar, rstar, p.stiffness), 0.0))
+        if planes:
+            dw, _, _ = wl.wall_geometry(planes, s.pos, c.radius)
+            ew = cl.e_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
+            el = el + jnp.sum(jnp.where(dw > 0.0, cl.elastic_energy(spring_law, dw, ew,
+                                                                   jnp.broadcast_to(c.radius[:, None], dw.shape),
+                                                                   p.stiffness), 0.0))
+        pe = jnp.sum(jnp.where(free, m * p.g * s.pos[:, -1], 0.0)) if ph.gravity else jnp.zeros((), s.pos.dtype)
+        return ke, el, pe
+
+    return Model(ph, spec, step, check, forces, energy)
+
+
+# ------------------------------------------------------------------------------------------------ time step
+
+def contact_duration(law, youngs, poisson, wall_youngs, wall_poisson, density, r_min, v_ref, stiffness=None,
+                     pairs=True, walls=True):
+    """Shortest undamped contact duration t_c (s) among particle pairs and particle-wall contacts of the
+    smallest particle at approach speed ``v_ref`` (Hertz) or pi sqrt(m*/k) (linear)."""
+    m = density * 4.0 / 3.0 * math.pi * r_min ** 3
+    out = []
+    if pairs:
+        es = 1.0 / (2.0 * (1.0 - poisson ** 2) / youngs)
+        out.append(cl.contact_time(law, es, 0.5 * r_min, 0.5 * m, v_ref, stiffness))
+    if walls:
+        es = 1.0 / ((1.0 - poisson ** 2) / youngs + (1.0 - wall_poisson ** 2) / wall_youngs)
+        out.append(cl.contact_time(law, es, r_min, m, v_ref, stiffness))
+    return min(out)
+
+
+def choose_dt(t_c: float, dt_factor: float, dt_user: Optional[float] = None, dt_max_factor: float = 0.05):
+    """(dt, dt_max): dt = dt_factor t_c unless the user forces one; refused above dt_max = dt_max_factor t_c."""
+    dt_max = dt_max_factor * t_c
+    if dt_factor > dt_max_factor:
+        raise ConfigError(f"dt_factor: {dt_factor} is above the stability limit {dt_max_factor} "
+                          f"(dt must resolve the contact duration t_c = {t_c:.4g} s into >= {1 / dt_max_factor:.0f} steps)")
+    if dt_user is None:
+        return dt_factor * t_c, dt_max
+    if dt_user > dt_max:
+        raise ConfigError(f"dt: {dt_user:.4g} s is above the critical time step {dt_max:.4g} s = t_c/"
+                          f"{1 / dt_max_factor:.0f} (contact duration t_c = {t_c:.4g} s from the stiffness and mass "
+                          "of the smallest particle)")
+    return float(dt_user), dt_max

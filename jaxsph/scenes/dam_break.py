@@ -1,0 +1,73 @@
+"""2-D dam break in the Martin & Moyce (1952) geometry: a column a wide and n^2 a high (n^2 = 2) released
+against the back wall of a long dry tank.  Front Z = z/a against T = t sqrt(2 g / a)
+(``../shared/reference/martin_moyce_1952_table2_n2_2_front.csv``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.config import setting
+from jaxsph.neighbors import NeighborSpec
+from jaxsph.scenes import geometry
+from jaxsph.scenes.common import (SPHSettings, Setup, cast_state, check_dtype, fluid_count_error,
+                                  hydrostatic_density, n_steps_for, params_from, physics_from)
+from jaxsph.scenes.hydrostatic import normal_all
+from jaxsph.sph.state import Consts, State
+from jaxsph.sph.step import make_model
+
+
+@dataclass(frozen=True)
+class DamBreakConfig(SPHSettings):
+    width: float = setting(0.05715, "m", 0.0, None, "column width a (Martin & Moyce: 2.25 in)")
+    height_ratio: float = setting(2.0, "-", 0.0, None, "column height / width (n^2)")
+    tank_length: float = setting(6.0, "-", 1.0, None, "tank length in column widths")
+    dp: float = setting(0.05715 / 25, "m", 0.0, None, "particle spacing")
+    t_end: float = setting(0.24, "s", 0.0, None, "end time (T = t sqrt(2g/a) = 3.1 at 0.24 s for a = 2.25 in)")
+
+
+def build(cfg: DamBreakConfig) -> Setup:
+    check_dtype(cfg)
+    ph = physics_from(cfg)
+    a, H = cfg.width, cfg.width * cfg.height_ratio
+    L = cfg.tank_length * a
+    layers = int(math.ceil(ph.cutoff / cfg.dp))
+    v_ref = math.sqrt(2 * cfg.g * H)
+    p = params_from(cfg, ph, v_ref)
+    fluid = geometry.lattice([0.0, 0.0], [a, H], cfg.dp)
+    fluid_count_error(len(fluid), "column")
+    wall_h = H + 2 * ph.cutoff
+    wall, normal = geometry.box_walls([0.0, 0.0], [L, wall_h], cfg.dp, layers)
+    margin = layers * cfg.dp + ph.cutoff
+    origin = np.array([margin, margin])
+    pos = np.concatenate([fluid, wall]) + origin
+    box = (L + 2 * margin, wall_h + 2 * margin + H)
+    is_fluid = np.arange(len(pos)) < len(fluid)
+    rho = np.asarray(hydrostatic_density(ph, p, np.where(is_fluid, H - (pos[:, 1] - margin), 0.0)))
+    spec = NeighborSpec(box=box, cutoff=ph.cutoff, skin=0.3 * cfg.dp)
+    # a fluid particle is inside a wall once past the first wall layer's centre line
+    lo, hi = origin - 0.5 * cfg.dp, origin + np.array([L + 0.5 * cfg.dp, np.inf])
+
+    def outside(x):
+        return (x[:, 0] < lo[0]) | (x[:, 1] < lo[1]) | (x[:, 0] > hi[0])
+
+    model = make_model(ph, spec, outside)
+    state = State(pos, np.zeros_like(pos), rho if ph.density == "continuity" else None)
+    consts = Consts(is_fluid, normal_all(is_fluid, normal) if ph.wall == "repulsive" else None)
+    state, consts, p = cast_state(state, consts, p, cfg.dtype)
+    n = n_steps_for(cfg.t_end, float(p.dt))
+    return Setup(model, p, state, consts, n, dict(origin=origin, n_fluid=int(is_fluid.sum()),
+                                                  n_wall=int((~is_fluid).sum()), v_ref=v_ref, a=a, H=H, L=L))
+
+
+def front_observer(setup: Setup):
+    """Observable: surge front z (m from the back wall) = max fluid x + dp/2."""
+    x0 = float(setup.meta["origin"][0])
+    half = 0.5 * setup.model.physics.dp
+
+    def observe(state, p, consts):
+        return {"front": jnp.max(jnp.where(consts.is_fluid, state.pos[:, 0], -jnp.inf)) - x0 + half}
+    return observe

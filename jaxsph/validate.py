@@ -1,0 +1,103 @@
+"""Validation cases with stated tolerances: hydrostatic tank, Martin & Moyce dam break, Poiseuille channel.
+
+Each ``validate_*`` returns {"case", "metric", "error", "tolerance", "passed", "n_particles", "n_steps",
+"wall_time_s", "compile_time_s", ...details}.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from jaxsph import eos
+from jaxsph.config import override
+from jaxsph.run import simulate
+
+REFERENCE = Path(os.environ.get("JAXSPH_REFERENCE", Path(__file__).resolve().parents[1].parent / "shared" / "reference"))
+
+
+def reference_csv(name):
+    """Columns of a reference CSV (first line a '#' comment, second the header)."""
+    path = REFERENCE / name
+    if not path.exists():
+        raise FileNotFoundError(f"reference data not found: {path} (set JAXSPH_REFERENCE to the folder)")
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    names = [n.strip() for n in lines[0].split(",")]
+    rows = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+    return {n: rows[:, k] for k, n in enumerate(names)}
+
+
+def _result(case, metric, error, tol, setup, res, **extra):
+    out = dict(case=case, metric=metric, error=float(error), tolerance=float(tol), passed=bool(error < tol),
+               n_particles=int(setup.state0.pos.shape[0]), n_steps=int(res.n_steps),
+               wall_time_s=round(res.wall_time_s, 3), compile_time_s=round(res.compile_time_s, 3))
+    out.update(extra)
+    return out
+
+
+def validate_hydrostatic(overrides=None, progress=False):
+    from jaxsph.scenes import hydrostatic
+    cfg = override(hydrostatic.HydrostaticConfig(alpha=0.1, dp=0.02), overrides or {})
+    s = hydrostatic.build(cfg)
+    res = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, progress=progress)
+    f = np.asarray(s.consts.is_fluid)
+    rho = np.asarray(res.state.rho)[f]
+    prs = np.asarray(eos.pressure(s.model.physics.eos, rho, s.params))
+    y = np.asarray(res.state.pos)[f, 1] - s.meta["origin"][1]
+    scale = cfg.rho0 * cfg.g * cfg.depth
+    below = y < cfg.depth - 2 * cfg.dp
+    err = float(np.max(np.abs(prs[below] - cfg.rho0 * cfg.g * (cfg.depth - y[below]))) / scale)
+    vmax = float(np.max(np.linalg.norm(np.asarray(res.state.vel)[f], axis=1)))
+    vlim = 0.01 * math.sqrt(cfg.g * cfg.depth)
+    out = _result("hydrostatic", "max |P - rho0 g (H - y)| / (rho0 g H) below the top two rows", err, 0.02, s, res,
+                  v_max=vmax, v_max_tolerance=vlim)
+    out["passed"] = bool(err < 0.02 and vmax < vlim)
+    return out
+
+
+def validate_dam_break(overrides=None, progress=False, shift_max=0.2):
+    from jaxsph.scenes import dam_break
+    cfg = override(dam_break.DamBreakConfig(), overrides or {})
+    s = dam_break.build(cfg)
+    res = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, observe=dam_break.front_observer(s),
+                   progress=progress)
+    a = s.meta["a"]
+    T = res.times * math.sqrt(2 * cfg.g * a / a**2) if False else res.times * math.sqrt(2 * cfg.g / a)
+    Z = res.observables["front"] / a
+    ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
+    sel = (ref["T"] <= 3.0) & (ref["T"] > 0)
+    best = None
+    for shift in np.linspace(0.0, shift_max, 21):
+        zs = np.interp(ref["T"][sel] - shift, T, Z, left=1.0)
+        rms = float(np.sqrt(np.mean(((zs - ref["Z"][sel]) / ref["Z"][sel]) ** 2)))
+        if best is None or rms < best[0]:
+            best = (rms, float(shift))
+    zs0 = np.interp(ref["T"][sel], T, Z, left=1.0)
+    rms0 = float(np.sqrt(np.mean(((zs0 - ref["Z"][sel]) / ref["Z"][sel]) ** 2)))
+    return _result("dam_break", "relative RMS error of the front Z(T) vs Martin & Moyce Table 2, T <= 3",
+                   best[0], 0.10, s, res, time_shift_T=best[1], error_without_shift=rms0,
+                   T=T[:: max(1, len(T) // 200)].tolist(), Z=Z[:: max(1, len(T) // 200)].tolist())
+
+
+CASES = {"hydrostatic": validate_hydrostatic, "dam_break": validate_dam_break}
+
+
+def validate_poiseuille(overrides=None, progress=False):
+    from jaxsph.scenes import poiseuille
+    cfg = override(poiseuille.PoiseuilleConfig(), overrides or {})
+    s = poiseuille.build(cfg)
+    res = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, progress=progress)
+    f = np.asarray(s.consts.is_fluid)
+    y = np.asarray(res.state.pos)[f, 1] - s.meta["y0"]
+    u = np.asarray(res.state.vel)[f, 0]
+    t = res.n_steps * float(s.params.dt)
+    exact = poiseuille.series(y, t, cfg.channel, cfg.force, cfg.nu)
+    err = float(np.max(np.abs(u - exact)) / s.meta["u_max"])
+    return _result("poiseuille", "max |u - u_series| / u_max at t_end", err, 0.02, s, res, u_max=s.meta["u_max"],
+                   t_end=t)
+
+
+CASES["poiseuille"] = validate_poiseuille

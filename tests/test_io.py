@@ -1,0 +1,175 @@
+"""Output layer: VTU/PVD round trips, atomic writes, JSON, PNG plots and GIF animation."""
+
+import json
+import os
+import warnings
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from jaxsph.io import (
+    FrameWriter,
+    animate_particles,
+    atomic_path,
+    atomic_write_text,
+    plot_particles,
+    plot_series,
+    plot_xy,
+    read_frame,
+    read_frames,
+    read_pvd,
+    write_json,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+SMALL = {"figsize": (2.5, 2.0), "dpi": 50}
+
+
+def make_frame(dim, n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    fields = {
+        "pos": rng.uniform(0.0, 1.0, (n, dim)),
+        "vel": rng.normal(size=(n, dim)).astype(np.float32),
+        "rho": 1000.0 + rng.normal(size=n),
+        "pressure": rng.normal(size=n),
+        "is_fluid": np.arange(n) >= n // 4,
+    }
+    fields["speed"] = np.linalg.norm(fields["vel"], axis=-1)
+    return fields
+
+
+def assert_fields_equal(got, want):
+    assert set(got) == set(want)
+    for k, v in want.items():
+        v = np.asarray(v)
+        assert got[k].shape == v.shape, k
+        assert got[k].dtype == v.dtype, k
+        np.testing.assert_array_equal(got[k], v, err_msg=k)
+
+
+def no_temp_files(d):
+    return [p for p in d.rglob("*") if ".tmp-" in p.name] == []
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_frame_roundtrip(tmp_path, dim):
+    import meshio
+    f = make_frame(dim)
+    if dim == 3:                                   # DEM-style extras
+        f["radius"] = np.full(len(f["pos"]), 0.01)
+        f["omega"] = np.zeros((len(f["pos"]), 3))
+    f["energy"] = 1.25                             # a scalar goes to FieldData
+    with FrameWriter(tmp_path, name="p") as w:
+        path = w.write(3, 0.5, f)
+    assert path == tmp_path / "frames" / "p_000003.vtu"
+    assert_fields_equal(read_frame(path), {**f, "energy": np.float64(1.25)})
+    raw = meshio.read(path)                        # what ParaView sees: 3-D points, vectors, uint8 flags
+    assert raw.points.shape == (len(f["pos"]), 3)
+    np.testing.assert_array_equal(raw.points[:, dim:], 0.0)
+    assert raw.point_data["vel"].shape[1] == 3 and raw.point_data["is_fluid"].dtype == np.uint8
+    assert raw.cells[0].type == "vertex"
+    assert float(raw.field_data["TimeValue"][0]) == 0.5
+    assert no_temp_files(tmp_path)
+
+
+def test_pvd_lists_frames_and_is_updated_each_frame(tmp_path):
+    times = [0.0, 0.0125, 0.1 / 3, 1.0]
+    w = FrameWriter(tmp_path)
+    for k, t in enumerate(times):
+        w.write(10 * k, t, make_frame(2, seed=k))
+        root = ET.parse(tmp_path / "particles.pvd").getroot()          # valid after every frame
+        assert root.tag == "VTKFile" and root.attrib["type"] == "Collection"
+        assert len(root.find("Collection").findall("DataSet")) == k + 1
+    w.close()
+    entries = read_pvd(tmp_path / "particles.pvd")
+    assert [t for t, _ in entries] == times                            # times exact (repr round trip)
+    assert [p.name for _, p in entries] == [f"particles_{10 * k:06d}.vtu" for k in range(len(times))]
+    assert all(p.is_file() for _, p in entries)
+    frames = read_frames(tmp_path / "particles.pvd")
+    np.testing.assert_array_equal(frames[2][1]["pos"], make_frame(2, seed=2)["pos"])
+    # restart: append continues the index; rewriting a step replaces its entry
+    with FrameWriter(tmp_path, append=True) as w2:
+        w2.write(30, 1.0, make_frame(2))
+        w2.write(40, 2.0, make_frame(2))
+    assert [t for t, _ in read_pvd(tmp_path / "particles.pvd")] == times + [2.0]
+
+
+def test_atomic_path_interrupted_leaves_nothing(tmp_path):
+    target = tmp_path / "out.txt"
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_text("half written")
+        raise RuntimeError("killed")
+    assert not target.exists()
+    assert list(tmp_path.iterdir()) == []
+    atomic_write_text(target, "old")                                  # an existing file survives too
+    with pytest.raises(KeyboardInterrupt), atomic_path(target) as tmp:
+        tmp.write_text("new")
+        raise KeyboardInterrupt
+    assert target.read_text() == "old"
+    assert list(tmp_path.iterdir()) == [target]
+    assert (os.stat(target).st_mode & 0o777) == 0o666 & ~_umask()
+
+
+def _umask():
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def test_write_json(tmp_path):
+    from jaxsph import SPHParams
+    obj = {"a": np.arange(3), "b": np.float32(0.5), "c": {np.int64(2): np.bool_(True)}, "p": SPHParams(),
+           "nan": float("nan"), "t": (1, 2.0)}
+    path = write_json(tmp_path / "r" / "x.json", obj)
+    text = path.read_text()
+    assert text.startswith('{\n  "a"')
+    back = json.loads(text)
+    assert back["a"] == [0, 1, 2] and back["b"] == 0.5 and back["c"] == {"2": True}
+    assert back["p"]["c0"] == 20.0 and back["nan"] is None and back["t"] == [1, 2.0]
+
+
+def test_plots_are_png(tmp_path):
+    t = np.linspace(0, 1, 20)
+    f = make_frame(2, n=60)
+    paths = [
+        plot_series(tmp_path / "s.png", t, {"p": np.sin(t), "q": t}, "time (s)", "p (Pa)", "series",
+                    hlines={"analytic": 0.5}, **SMALL),
+        plot_particles(tmp_path / "pp.png", f["pos"], f["speed"], "snap", is_fluid=f["is_fluid"],
+                       xlim=(0, 1), ylim=(0, 1), rect=(0.2, 0.4, 0.1, 0.3), **SMALL),
+        plot_particles(tmp_path / "p3.png", make_frame(3)["pos"], None, "3-D side view", **SMALL),
+        plot_xy(tmp_path / "xy.png", [1, 2, 4], {"sim": [1.0, 0.5, 0.3], "own x": ([1, 3], [0.2, 0.1])},
+                "height (m)", "energy (J)", "sweep", extra_points={"paper": ([1.5, 3], [0.6, 0.4])},
+                loglog=True, **SMALL),
+    ]
+    for p in paths:
+        data = p.read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 500, p
+    assert no_temp_files(tmp_path)
+
+
+def test_gif_animation(tmp_path):
+    frames = []
+    for k in range(4):
+        f = make_frame(2, n=30, seed=k)
+        del f["speed"]                                   # derived from vel
+        frames.append((0.01 * k, f))
+    path = animate_particles(tmp_path / "a.gif", frames, fps=10, figsize=(2.0, 1.6), dpi=40)
+    data = path.read_bytes()
+    assert data[:6] in (b"GIF87a", b"GIF89a") and len(data) > 200
+    from PIL import Image
+    with Image.open(path) as im:
+        assert im.n_frames == 4
+    assert no_temp_files(tmp_path)
+
+
+def test_mp4_falls_back_to_gif_without_ffmpeg(tmp_path):
+    from matplotlib.animation import FFMpegWriter
+    if FFMpegWriter.isAvailable():
+        pytest.skip("ffmpeg present: no fallback to test")
+    frames = [(0.0, make_frame(3, n=10)), (0.1, make_frame(3, n=10, seed=1))]
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        path = animate_particles(tmp_path / "a.mp4", frames, figsize=(2.0, 1.6), dpi=40)
+    assert path == tmp_path / "a.gif" and path.read_bytes()[:3] == b"GIF"
+    assert any("ffmpeg" in str(w.message) for w in rec)
