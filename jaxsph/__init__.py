@@ -1,7 +1,14 @@
 """jaxsph: differentiable SPH (free-surface water) and DEM (granular matter) in JAX for parameter studies."""
 
-from jaxsph.flags import Flag, SimulationError
-from jaxsph.params import SPHParams
+import os as _os
+
+# Measured here: this XLA CPU flag makes the neighbour kernels 1.3-2x faster (README, performance notes).
+# Set JAXSPH_NO_XLA_FLAGS=1 to keep XLA's defaults.  Effective only if jax's backend is not started yet.
+if not _os.environ.get("JAXSPH_NO_XLA_FLAGS") and "ynn_fusion" not in _os.environ.get("XLA_FLAGS", ""):
+    _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_experimental_ynn_fusion_type=").strip()
+
+from jaxsph.flags import Flag, SimulationError  # noqa: E402
+from jaxsph.params import SPHParams  # noqa: E402
 
 __version__ = "0.1.0"
 

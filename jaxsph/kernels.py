@@ -11,7 +11,7 @@ Sources
 - ``wendland_c2``: Wendland (1995) C2, support 2h; 1-D 5/(8h) (C2 in 1-D: (1-q/2)^3 (1.5q+1)),
   2-D 7/(4 pi h^2), 3-D 21/(16 pi h^3), with (1-q/2)^4 (2q+1).
 - ``quintic``: quintic spline (Morris et al. 1997), support 3h; 1-D 1/(120h), 2-D 7/(478 pi h^2),
-  3-D 3/(359 pi h^3).
+  3-D 1/(120 pi h^3) (the often-quoted 3/(359 pi) integrates to 1.0028).
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def wendland_c2_dw(r, h, dim):
 
 
 def _quintic_sigma(h, dim):
-    return {1: 1.0 / 120.0 / h, 2: 7.0 / (478.0 * math.pi) / h**2, 3: 3.0 / (359.0 * math.pi) / h**3}[dim]
+    return {1: 1.0 / 120.0 / h, 2: 7.0 / (478.0 * math.pi) / h**2, 3: 1.0 / (120.0 * math.pi) / h**3}[dim]
 
 
 def quintic_w(r, h, dim):

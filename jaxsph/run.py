@@ -140,7 +140,8 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
     fn = nb.make(model.spec)
     nbrs = nb.allocate(fn, state0.pos, model.spec, capacity=capacity)
     seg = frame_every if frame_every else (segment_steps or min(n_steps, 20 * chunk))
-    seg = max(chunk, int(math.ceil(seg / chunk)) * chunk)
+    chunk = max(1, min(chunk, seg))
+    seg = max(chunk, int(math.ceil(seg / chunk)) * chunk)  # frames are written every ``seg`` steps
     n_chunks = seg // chunk
 
     def segment(carry: Carry, params, consts, k_end):
@@ -204,11 +205,10 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
             grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs)
             carry = carry._replace(nbrs=grown, overflow=jnp.zeros((), bool))
             continue
-        if frame_every and frame_fields is not None and done % frame_every == 0 or (done == n_steps and frame_every):
-            if frame_fields is not None:
-                frames.append((done * dt, frame_fields(carry.state, params, consts)))
-                if on_frame:
-                    on_frame(done, frames[-1])
+        if frame_every and frame_fields is not None and (done % seg == 0 or done == n_steps):
+            frames.append((done * dt, frame_fields(carry.state, params, consts)))
+            if on_frame:
+                on_frame(done, frames[-1])
     if bar:
         bar.close()
     obs_all = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *obs_chunks) if obs_chunks else {}

@@ -116,7 +116,8 @@ def calibration_table(law: str):
 def calibrated_damping(law: str, e):
     """Damping coefficient giving the measured restitution ``e`` (traced in e)."""
     c, em = calibration_table(law)
-    return jnp.interp(e, jnp.asarray(em[::-1]), jnp.asarray(c[::-1]))
+    dt = jnp.result_type(e, jnp.float32) if not hasattr(e, "dtype") else e.dtype
+    return jnp.interp(e, jnp.asarray(em[::-1], dt), jnp.asarray(c[::-1], dt))
 
 
 def damping(law: str, e, mode: str = "calibrated"):

@@ -24,6 +24,34 @@ def _stack(tree, n):
     return jax.tree_util.tree_map(lambda x: jnp.stack([x] * n), tree)
 
 
+def same_start_nbrs(spec, pos0, n):
+    """One neighbour list allocated at ``pos0`` (N, dim), stacked n times (members that share the start)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fn = nb.make(spec)
+        return _stack(nb.allocate(fn, pos0, spec), n)
+
+
+def batched_runner(model, params, state0, consts, n_steps, observe=None):
+    """(compiled run(params, state0, consts, nbrs) -> rollout outputs, nbrs, compile_time_s) for a batch whose
+    members share their start positions (the DEM impact / bounce sweeps)."""
+    nbrs = same_start_nbrs(model.spec, state0.pos[0], state0.pos.shape[0])
+
+    def run(p, s, c, n):
+        return rollout(model, p, s, c, n, n_steps, observe)
+
+    t0 = time.perf_counter()
+    f = jax.jit(jax.vmap(run)).lower(params, state0, consts, nbrs).compile()
+    return f, nbrs, time.perf_counter() - t0
+
+
+def timed(f, *args):
+    t0 = time.perf_counter()
+    out = f(*args)
+    jax.block_until_ready(out)
+    return out, time.perf_counter() - t0
+
+
 def _rel(value, ref):
     return dict(value=float(value), hertz=float(ref), rel_error=float(abs(value / ref - 1.0)))
 
@@ -43,17 +71,11 @@ def validate_dem_impact(cfg=None, overrides: dict = None) -> dict:
     p = p._replace(restitution=jnp.asarray(es, p.dt.dtype), wall_restitution=jnp.asarray(es, p.dt.dtype))
     n_steps = int(setup.n_steps * 1.6)  # damped contacts last longer
     observe = di.observer(setup)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        t0 = time.perf_counter()
-        out = simulate_fixed(setup.model, p, _stack(setup.state0, n), _stack(setup.consts, n), n_steps,
-                             observe=observe, batched=True)
-        jax.block_until_ready(out[0].pos)
-        t1 = time.perf_counter()
-        out = simulate_fixed(setup.model, p, _stack(setup.state0, n), _stack(setup.consts, n), n_steps,
-                             observe=observe, batched=True)
-        jax.block_until_ready(out[0].pos)
-        t2 = time.perf_counter()
+    s0, c0 = _stack(setup.state0, n), _stack(setup.consts, n)
+    f, nbrs, t_compile = batched_runner(setup.model, p, s0, c0, n_steps, observe)
+    out, wall = timed(f, p, s0, c0, nbrs)
+    if bool(jnp.any(out[3].did_buffer_overflow)):
+        raise RuntimeError("dem_impact: neighbour list overflow")
     obs = jax.device_get(out[1])
     dt, v = setup.meta["dt"], setup.meta["speed"]
     res = [di.measure({k: obs[k][b] for k in obs}, dt, v) for b in range(n)]
@@ -79,5 +101,126 @@ def validate_dem_impact(cfg=None, overrides: dict = None) -> dict:
     rep["tolerance"] = dict(delta_max=0.01, force_max=0.01, contact_time=0.02, restitution=0.01)
     rep["passed"] = bool(max(errs.values()) < 1.0)
     rep.update(n_particles=int(setup.state0.pos.shape[0]), n_steps=n_steps, batch=n,
-               wall_time_s=t2 - t1, compile_time_s=max(0.0, (t1 - t0) - (t2 - t1)), dt=dt)
+               wall_time_s=wall, compile_time_s=t_compile, dt=dt)
     return rep
+
+
+def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float = 1e-3) -> dict:
+    """Rebound height for each e, with d(rebound)/de by forward-mode AD (jvp through the whole run) and by
+    central finite differences (e +- fd_step as extra members): ALL members in one vmapped jit."""
+    from jaxsph.scenes import dem_bounce as db
+    cfg = db.DemBounceConfig()
+    if overrides:
+        cfg = override(cfg, overrides)
+    setup = db.build(cfg)
+    es = np.asarray([float(e) for e in restitutions])
+    h = min(fd_step, 0.5 * float(np.min(es)), 0.5 * float(np.min(1.0 - es)) if np.all(es < 1) else fd_step)
+    members = np.concatenate([es, es + h, es - h])
+    n = len(members)
+    dtype = setup.params.dt.dtype
+    p = _stack(setup.params, n)
+    s0, c0 = _stack(setup.state0, n), _stack(setup.consts, n)
+    rebound = db.rebound_height(setup)
+    nbrs = same_start_nbrs(setup.model.spec, setup.state0.pos, n)
+
+    def heights(e):
+        pe = p._replace(restitution=e, wall_restitution=e)
+
+        def one(pp, s, c, nn):
+            st, _, health, nbo = rollout(setup.model, pp, s, c, nn, setup.n_steps)
+            return rebound(st, pp), (st, health.flags)
+        return jax.vmap(one)(pe, s0, c0, nbrs)
+
+    def primal_tangent(e):
+        hh, jv, aux = jax.jvp(lambda x: heights(x), (e,), (jnp.ones_like(e),), has_aux=True)
+        return hh, jv, aux
+
+    e_all = jnp.asarray(members, dtype)
+    t0 = time.perf_counter()
+    f = jax.jit(primal_tangent).lower(e_all).compile()
+    t_compile = time.perf_counter() - t0
+    (hh, jv, (st, flags)), wall = timed(f, e_all)
+    hh, jv = np.asarray(hh), np.asarray(jv)
+    k = len(es)
+    h0 = cfg.height
+    flying = db.in_flight(setup, st, None)
+    fd = (hh[k:2 * k] - hh[2 * k:]) / (2.0 * h)
+    exact = 2.0 * es * h0
+    ad = jv[:k]
+    return dict(case="dem_bounce", contact_law=cfg.contact_law, damping=cfg.damping, height=h0,
+                restitution=es.tolist(), rebound_height=hh[:k].tolist(), rebound_ratio=(hh[:k] / h0).tolist(),
+                expected=(es ** 2).tolist(), d_rebound_d_e_autodiff=ad.tolist(), d_rebound_d_e_fd=fd.tolist(),
+                d_rebound_d_e_exact=exact.tolist(), ad_rel_error=(np.abs(ad / exact - 1.0)).tolist(),
+                ad_bias=float(np.mean(ad / exact)), ad_over_fd=(ad / fd).tolist(), fd_step=h, in_flight_at_end=flying,
+                flags=int(np.bitwise_or.reduce(np.asarray(flags))), n_members=n, n_steps=setup.n_steps,
+                dt=setup.meta["dt"], wall_time_s=wall, compile_time_s=t_compile)
+
+
+def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_steps: int = 200,
+              dtype: str = "float32", contact_law: str = "hertz") -> dict:
+    """Particle-steps per second of the DEM step (jitted scan of ``n_steps``) on a periodic random packing at
+    solid fraction ~0.45 with random velocities (contacts everywhere), no gravity."""
+    from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, contact_duration, initial_state, make_model
+    from jaxsph.neighbors import NeighborSpec
+    R = 0.005
+    side_n = int(np.ceil(n_particles ** (1.0 / dim)))
+    a = 2.0 * R * 1.02
+    box = side_n * a
+    grid = np.stack(np.meshgrid(*[np.arange(side_n)] * dim, indexing="ij"), -1).reshape(-1, dim)[:n_particles]
+    rng = np.random.default_rng(0)
+    pos = (grid + 0.5) * a
+    vel = rng.normal(0.0, 0.5, pos.shape)
+    radius = R * rng.uniform(0.85, 1.0, n_particles)
+    ph = DEMPhysics(dim=dim, contact_law=contact_law, friction=friction, gravity=False,
+                    max_contacts=16 if dim == 3 else 8)
+    spec = NeighborSpec(box=(box,) * dim, cutoff=2.0 * R, skin=0.4 * R, periodic=True)
+    tc = contact_duration(contact_law, 1e7, 0.3, 1e10, 0.3, 2500.0, 0.85 * R, 2.0, 100.0, walls=False)
+    dt = 0.02 * tc
+    p = DEMParams(dt=dt, g=0.0, density=2500.0, youngs=1e7, poisson=0.3, restitution=0.7, friction=0.5,
+                  stiffness=100.0, dt_max=0.05 * tc)
+    dt_ = jnp.dtype(dtype)
+    p = DEMParams(*(jnp.asarray(x, dt_) for x in p))
+    model = make_model(ph, spec)
+    s0 = initial_state(ph, pos, vel, dtype=dt_, g=0.0)
+    c = Consts(jnp.asarray(radius, dt_), jnp.zeros(n_particles, bool))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fn = nb.make(spec)
+        nbrs = nb.allocate(fn, s0.pos, spec)
+        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.3)
+
+    def run(s, nn):
+        return rollout(model, p, s, c, nn, n_steps)[0::3]
+
+    t0 = time.perf_counter()
+    f = jax.jit(run).lower(s0, nbrs).compile()
+    t_compile = time.perf_counter() - t0
+    (st, nbo), _ = timed(f, s0, nbrs)  # warm
+    (st, nbo), wall = timed(f, st, nbo)
+    return dict(case="dem_bench", n_particles=n_particles, dim=dim, friction=friction, contact_law=contact_law,
+                dtype=dtype, n_steps=n_steps, neighbours_per_particle=int(nbrs.idx.shape[1]),
+                overflow=bool(jnp.any(nbo.did_buffer_overflow)), wall_time_s=wall, compile_time_s=t_compile,
+                particle_steps_per_s=n_particles * n_steps / wall, target=3e6,
+                passed=bool(n_particles * n_steps / wall >= 3e6))
+
+
+def run_dem_pile(overrides: dict = None, progress: bool = False) -> dict:
+    """Column collapse (``jaxsph.scenes.dem_pile``) with the host driver (overflow recovery, flags)."""
+    from jaxsph.run import simulate
+    from jaxsph.scenes import dem_pile as dp
+    cfg = dp.DemPileConfig()
+    if overrides:
+        cfg = override(cfg, overrides)
+    setup = dp.build(cfg)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = simulate(setup.model, setup.params, setup.state0, setup.consts, setup.n_steps, progress=progress,
+                       chunk=100, segment_steps=5000)
+    st = jax.device_get(res.state)
+    m = dp.measure(setup, st.pos, setup.consts.radius, st.vel)
+    m.update(case="dem_pile", dim=cfg.dim, n_particles=int(setup.state0.pos.shape[0]), n_steps=setup.n_steps,
+             dt=setup.meta["dt"], contact_time=setup.meta["contact_time"], t_end=cfg.t_end,
+             initial_height=setup.meta["height"], initial_width=setup.meta["width"], friction=cfg.friction,
+             wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s, regrows=res.regrows,
+             particle_steps_per_s=setup.state0.pos.shape[0] * setup.n_steps / max(res.wall_time_s, 1e-9))
+    return m

@@ -171,7 +171,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
             anyb = jnp.any(b)
             flags = flags | jnp.where(anyb, jnp.int32(flag), 0)
             first = jnp.where((first < 0) & anyb, jnp.argmax(b).astype(jnp.int32), first)
-        crossings = jnp.sum(bad.get(Flag.WALL_CROSSING, jnp.zeros((), bool)))
+        crossings = jnp.sum(bad.get(Flag.WALL_CROSSING, jnp.zeros((), bool)), dtype=jnp.int32)
         return flags, first, crossings
 
     return Model(ph, spec, step, rates, check)

@@ -1,0 +1,90 @@
+"""Scalar observables of a particle state (pure jax.numpy: jit, vmap, jvp and grad through them).
+
+Mechanical energy (001 eq. 3): E = sum_i w_i (1/2 m |v_i|^2 + m g y_i) over fluid particles, in J per metre of
+depth in 2-D (m = rho0 dp^2 in kg/m), with y measured from ``y_ref``.  The weight w_i is
+- ``box_weight``: 1 inside the rectangle (x0, x1, y0, y1), else 0 (the seed's "calculation zone");
+- ``smooth_box_weight``: a product of logistic steps s(d) = sigmoid(4 d / width) of the signed distance d to
+  each edge (slope 1/width at the edge, like a linear ramp ``width`` wide); -> the hard box as width -> 0.
+  Smooth in the positions and in the rectangle, so the zone energy can be differentiated.
+
+Velocity convention: the leapfrog state carries v at half steps (v_{n+1/2} next to x_{n+1}); the observables use
+it as the velocity at x_{n+1} (an O(dt) lag, at most |a| dt ~ 1e-3 m/s here).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def box_weight(pos, rect):
+    x0, x1, y0, y1 = rect
+    x, y = pos[:, 0], pos[:, -1]
+    return ((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)).astype(pos.dtype)
+
+
+def smooth_box_weight(pos, rect, width):
+    x0, x1, y0, y1 = rect
+    x, y = pos[:, 0], pos[:, -1]
+    k = 4.0 / width
+    s = jax.nn.sigmoid
+    return s(k * (x - x0)) * s(k * (x1 - x)) * s(k * (y - y0)) * s(k * (y1 - y))
+
+
+def particle_energy(pos, vel, mass, g, y_ref=0.0):
+    """(N,) kinetic + potential energy per particle (J/m in 2-D)."""
+    return 0.5 * mass * jnp.sum(vel * vel, -1) + mass * g * (pos[:, -1] - y_ref)
+
+
+def mechanical_energy(pos, vel, is_fluid, mass, g, y_ref=0.0, weight=None):
+    """Sum over fluid particles of weight * (1/2 m v^2 + m g (y - y_ref))."""
+    e = particle_energy(pos, vel, mass, g, y_ref)
+    w = is_fluid.astype(e.dtype) if weight is None else jnp.where(is_fluid, weight, 0.0)
+    return jnp.sum(w * e)
+
+
+def kinetic_energy(vel, is_fluid, mass, weight=None):
+    e = 0.5 * mass * jnp.sum(vel * vel, -1)
+    w = is_fluid.astype(e.dtype) if weight is None else jnp.where(is_fluid, weight, 0.0)
+    return jnp.sum(w * e)
+
+
+def zone_energy(pos, vel, is_fluid, mass, g, rect, y_ref=0.0, width=None):
+    """Zone mechanical energy: hard box (width None or 0) or smooth window of ``width`` (m)."""
+    w = box_weight(pos, rect) if not width else smooth_box_weight(pos, rect, width)
+    return mechanical_energy(pos, vel, is_fluid, mass, g, y_ref, w)
+
+
+def time_mean(series, axis=-1):
+    """Mean over the recorded steps (uniform dt: the time average over (0, t_end])."""
+    return jnp.mean(series, axis=axis) if isinstance(series, jax.Array) else np.mean(series, axis=axis)
+
+
+def energy_budget(e_total):
+    """Host-side budget from the total mechanical energy series (first entry at t = 0):
+    E_dissipated(t) = E_total(0) - E_total(t), so E_total + E_dissipated = E_total(0) by construction; the
+    residual is reported to show it closes numerically."""
+    e = np.asarray(e_total, float)
+    dis = e[0] - e
+    return {"E_total_0": float(e[0]), "E_total_end": float(e[-1]), "E_dissipated_end": float(dis[-1]),
+            "E_dissipated": dis, "residual_max": float(np.max(np.abs(e + dis - e[0])))}
+
+
+__all__ = ["box_weight", "smooth_box_weight", "particle_energy", "mechanical_energy", "kinetic_energy",
+           "zone_energy", "time_mean", "energy_budget"]
+
+
+def elastic_energy(rho, is_fluid, mass, p, kind="tait"):
+    """Stored compression energy sum_i m e(rho_i), e = int_rho0^rho P/rho'^2 drho' (P_atm = 0), J/m in 2-D.
+    With it, E_mech + E_elastic changes only by dissipation (viscosity, density diffusion, time stepping)."""
+    if kind == "linear":
+        e = p.c0 ** 2 * (jnp.log(rho / p.rho0) + p.rho0 / rho - 1.0)
+    else:
+        b = p.rho0 * p.c0 ** 2 / p.gamma
+        gm1 = p.gamma - 1.0
+        e = b / (p.rho0 ** p.gamma * gm1) * (rho ** gm1 - p.rho0 ** gm1) + b * (1.0 / rho - 1.0 / p.rho0)
+    return jnp.sum(jnp.where(is_fluid, mass * e, 0.0))
+
+
+__all__ += ["elastic_energy"]

@@ -1,0 +1,305 @@
+"""2-D waterfall (seed 001): a dam-break reservoir on a ledge of height H pours over the edge into a tank.
+
+Geometry (physical coordinates: x = 0 at the back wall's surface, y = 0 at the floor's surface; metres)
+
+    - ledge (solid shelf): ``wall_layers`` rows at y = H - (k + 1/2) dp from the back wall to the edge
+      x_e = ``ledge_length`` (0.46 m, so the seed's calculation zone starts at the edge), and a vertical face of
+      ``wall_layers`` columns at x = x_e - (i + 1/2) dp with a FIXED number ``ceil(height_max / dp)`` of particles
+      placed downward from the shelf; for H < height_max the lowest ones sit inside the floor block or below it
+      (a "basement" with no fluid, more than one cutoff away from any fluid: harmless);
+    - back wall above the ledge (a fixed number of rows upward from H), floor from the edge to the right wall,
+      right wall at x = ``tank_length`` up to ``tank_height``; floor and right wall do not depend on H;
+    - reservoir: a ``reservoir_width`` x ``reservoir_height`` water column on the ledge against the back wall
+      (lattice offset by H), hydrostatic density; it collapses like a dam break, spreads along the ledge and
+      pours over the edge;
+    - pool: ``pool_depth`` of water at rest on the floor between the ledge face and the right wall.
+
+Every particle COUNT depends on dp and the fixed sizes only, never on H, and every position is an affine
+function of H (``initial_state(H)`` is written in jax.numpy), so heights can be vmapped and differentiated.
+
+Calculation zone (001 section 4): x in [x_e, x_e + 0.74] = [0.46, 1.2] m, y in [H - 0.1, H] m.
+
+Settings
+    default: Tait EOS, c0 = c0_factor * v_ref with v_ref = sqrt(2 g (height_max + reservoir_height)) (the
+        largest fall in any member, so c0 >= 10 v_max and c0, dt do not depend on H), artificial viscosity,
+        delta-SPH, dummy walls (Adami 2012), 3 wall layers.
+    seed_faithful: 001's choices: linear EOS, c = sqrt(g H) (traced: depends on H), no artificial viscosity, XSPH
+        eps = 0.5, no density diffusion, cubic kernel, repulsive walls (eq. 24) with normals, 1 wall layer, the
+        density check widened to [seed_rho_lo, seed_rho_hi] rho0.  dt is fixed from height_max.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import eos
+from jaxsph.config import ConfigError, setting
+from jaxsph.integrate import choose_dt
+from jaxsph.neighbors import NeighborSpec
+from jaxsph.params import SPHParams
+from jaxsph.scenes.common import SPHSettings, Setup, check_dtype, physics_from
+from jaxsph.sph.state import Consts, State
+from jaxsph.sph.step import make_model
+
+PAPER = {"heights": [0.35, 0.45, 0.55], "E_mean": [18.95, 21.17, 23.83], "slope_J_per_m": 24.4,
+         "n_fluid": 10216, "n_solid": 2563, "dp": 0.00625, "t_end": 2.2}
+
+
+@dataclass(frozen=True)
+class WaterfallConfig(SPHSettings):
+    height: float = setting(0.55, "m", 0.0, None, "waterfall height H (top of the ledge above the floor)")
+    height_max: float = setting(0.65, "m", 0.0, None, "largest H the geometry supports (ledge face length; "
+                                "also sets c0 and dt so they do not depend on H)")
+    ledge_length: float = setting(0.46, "m", 0.0, None, "ledge length = x of the edge (zone starts here)")
+    reservoir_width: float = setting(0.40, "m", 0.0, None, "width of the water column on the ledge")
+    reservoir_height: float = setting(0.6125, "m", 0.0, None, "height of the water column on the ledge")
+    pool_depth: float = setting(0.10, "m", 0.0, None, "depth of the pool on the floor (0: dry floor)",
+                                lo_open=False)
+    tank_length: float = setting(2.0, "m", 0.0, None, "tank length (right wall position)")
+    tank_height: float = setting(1.0, "m", 0.0, None, "right wall height")
+    zone_length: float = setting(0.74, "m", 0.0, None, "calculation zone length from the edge (0.46..1.2 m)")
+    zone_depth: float = setting(0.10, "m", 0.0, None, "calculation zone depth below H")
+    window_dp: float = setting(2.0, "-", 0.0, None, "smooth zone window width in dp (ramp width at each edge)")
+    wall_layers: int = setting(0, "-", None, None, "wall layers (0: auto, 3 dummy / 1 repulsive)")
+    seed_rho_lo: float = setting(0.5, "-", 0.0, 1.0, "seed_faithful: density check lower bound / rho0")
+    seed_rho_hi: float = setting(2.0, "-", 1.0, None, "seed_faithful: density check upper bound / rho0")
+    dp: float = setting(0.00625, "m", 0.0, None, "particle spacing (001: 0.00625 m)")
+    t_end: float = setting(2.2, "s", 0.0, None, "end time (001: 2.2 s)")
+    g: float = setting(9.8, "m/s^2", 0.0, None, "gravity (001: 9.8)", lo_open=False)
+    alpha: float = setting(0.05, "-", 0.0, 10.0, "artificial viscosity", lo_open=False)
+
+    def validate(self):
+        if self.height > self.height_max + 1e-12:
+            raise ConfigError(f"height: {self.height} m is above height_max = {self.height_max} m (the ledge face "
+                              "would not reach the floor); raise height_max")
+        if self.height <= self.pool_depth + self.zone_depth:
+            raise ConfigError(f"height: {self.height} m leaves no room for the zone above the pool "
+                              f"(pool_depth + zone_depth = {self.pool_depth + self.zone_depth} m)")
+        if self.reservoir_width > self.ledge_length:
+            raise ConfigError(f"reservoir_width: {self.reservoir_width} m is longer than the ledge "
+                              f"({self.ledge_length} m)")
+        if self.ledge_length + self.zone_length > self.tank_length:
+            raise ConfigError("zone_length: the zone ends beyond the right wall")
+
+
+def resolved(cfg: WaterfallConfig) -> WaterfallConfig:
+    """The config with the seed-faithful switches applied (physics choices of 001)."""
+    if not cfg.seed_faithful:
+        return cfg
+    return dataclasses.replace(cfg, eos="linear", viscosity="none", alpha=0.0, xsph=True, eps_xsph=0.5,
+                               density_diffusion=False, wall="repulsive", kernel="cubic")
+
+
+class Layout:
+    """Static sizes (counts and fixed offsets) of the waterfall for one dp; positions come from ``positions(H)``."""
+
+    def __init__(self, cfg: WaterfallConfig, cutoff: float):
+        dp = cfg.dp
+        self.dp = dp
+        L = self.layers = cfg.wall_layers or (1 if cfg.wall == "repulsive" else int(math.ceil(cutoff / dp - 1e-9)))
+        self.x_edge = cfg.ledge_length
+        self.n_res_x = int(round(cfg.reservoir_width / dp))
+        self.n_res_y = int(round(cfg.reservoir_height / dp))
+        self.n_pool_x = int(math.floor((cfg.tank_length - cfg.ledge_length) / dp + 1e-9))
+        self.n_pool_y = int(round(cfg.pool_depth / dp))
+        self.n_shelf_x = int(math.ceil(cfg.ledge_length / dp - 1e-9)) + L
+        self.n_face = int(math.ceil(cfg.height_max / dp - 1e-9))
+        self.n_back = int(math.ceil((cfg.reservoir_height + 0.1) / dp))
+        self.n_floor_x = int(math.ceil((cfg.tank_length + L * dp - cfg.ledge_length) / dp - 1e-9))
+        self.n_right_y = int(math.ceil(cfg.tank_height / dp - 1e-9))
+        self.tank_length = cfg.tank_length
+        self.n_fluid = self.n_res_x * self.n_res_y + self.n_pool_x * self.n_pool_y
+        blocks = [self.n_shelf_x * L, L * self.n_face, L * self.n_back, self.n_floor_x * L, L * self.n_right_y]
+        self.n_wall = int(sum(blocks))
+        self.n = self.n_fluid + self.n_wall
+        # Index of the first top-row shelf particle: its y is H - dp/2 (used to read H back from a state).
+        self.i_shelf = self.n_fluid
+        # Physical -> box offsets: x margin for the back wall, y margin for the face's basement.
+        margin = L * dp + cutoff
+        self.origin = np.array([margin, margin + cfg.height_max + L * dp])
+        y_top = max(cfg.tank_height, cfg.height_max + self.n_back * dp, cfg.height_max + cfg.reservoir_height)
+        self.box = (float(cfg.tank_length + 2 * margin), float(self.origin[1] + y_top + 0.25 + cutoff))
+
+    def fluid_physical(self, H):
+        """(n_fluid, 2) physical positions and depths below the local free surface."""
+        dp = self.dp
+        ix, iy = np.meshgrid(np.arange(self.n_res_x), np.arange(self.n_res_y), indexing="ij")
+        rx, ry = dp * (ix.ravel() + 0.5), dp * (iy.ravel() + 0.5)
+        px, py = np.meshgrid(np.arange(self.n_pool_x), np.arange(self.n_pool_y), indexing="ij")
+        qx, qy = self.x_edge + dp * (px.ravel() + 0.5), dp * (py.ravel() + 0.5)
+        x = jnp.concatenate([jnp.asarray(rx), jnp.asarray(qx)])
+        y = jnp.concatenate([H + jnp.asarray(ry), jnp.asarray(qy)])
+        depth = np.concatenate([self.n_res_y * dp - ry, self.n_pool_y * dp - qy])
+        return jnp.stack([x, y], -1), depth
+
+    def walls_physical(self, H):
+        """(n_wall, 2) physical positions and (n_wall, 2) inward normals (repulsive walls)."""
+        dp, L = self.dp, self.layers
+        xs, ys, nx, ny = [], [], [], []
+
+        def block(x, y_const, y_h, normal):
+            x, yc = np.broadcast_arrays(np.asarray(x, float), np.asarray(y_const, float))
+            xs.append(jnp.asarray(x.ravel()))
+            ys.append(jnp.asarray(yc.ravel()) + (H if y_h else 0.0))
+            nrm = np.broadcast_to(np.asarray(normal, float), (x.size, 2))
+            nx.append(nrm[:, 0])
+            ny.append(nrm[:, 1])
+
+        i, k = np.meshgrid(np.arange(self.n_shelf_x), np.arange(L), indexing="ij")
+        shelf_x = self.x_edge - dp * (i + 0.5)
+        # shelf: top surface normal +y; its last column (at the edge) also faces +x
+        block(shelf_x, -dp * (k + 0.5), True, (0.0, 1.0))
+        i, k = np.meshgrid(np.arange(L), np.arange(self.n_face), indexing="ij")
+        block(self.x_edge - dp * (i + 0.5), -dp * (L + k + 0.5), True, (1.0, 0.0))
+        i, k = np.meshgrid(np.arange(L), np.arange(self.n_back), indexing="ij")
+        block(-dp * (i + 0.5), dp * (k + 0.5), True, (1.0, 0.0))
+        i, k = np.meshgrid(np.arange(self.n_floor_x), np.arange(L), indexing="ij")
+        block(self.tank_length + L * dp - dp * (i + 0.5), -dp * (k + 0.5), False, (0.0, 1.0))
+        i, k = np.meshgrid(np.arange(L), np.arange(self.n_right_y), indexing="ij")
+        block(self.tank_length + dp * (i + 0.5), dp * (k + 0.5), False, (-1.0, 0.0))
+        pos = jnp.stack([jnp.concatenate(xs), jnp.concatenate(ys)], -1)
+        normal = np.stack([np.concatenate(nx), np.concatenate(ny)], -1)
+        # the edge corner of the shelf's top layer points diagonally out
+        normal[0] = (math.sqrt(0.5), math.sqrt(0.5))
+        return pos, normal
+
+
+def physics_for(cfg: WaterfallConfig):
+    cfg = resolved(cfg)
+    kw = {}
+    if cfg.seed_faithful:
+        kw["rho_range"] = (cfg.seed_rho_lo, cfg.seed_rho_hi)
+    return physics_from(cfg, **kw)
+
+
+def v_ref_of(cfg: WaterfallConfig) -> float:
+    """Largest free-fall speed of any member: from the reservoir top at height_max to the floor."""
+    return math.sqrt(2.0 * cfg.g * (cfg.height_max + cfg.reservoir_height))
+
+
+def params_for(cfg: WaterfallConfig, physics, H=None) -> SPHParams:
+    """SPHParams; c0 is traced in H for seed_faithful (c = sqrt(g H)); dt never depends on H."""
+    cfg = resolved(cfg)
+    v_ref = v_ref_of(cfg)
+    if cfg.seed_faithful:
+        c_max = math.sqrt(cfg.g * cfg.height_max) if cfg.c0 is None else cfg.c0
+    else:
+        c_max = cfg.c0 if cfg.c0 is not None else cfg.c0_factor * v_ref
+    dt = choose_dt(physics.h, c_max, v_ref, cfg.g, None, cfg.cfl, cfg.dt)
+    H = cfg.height if H is None else H
+    c0 = jnp.sqrt(cfg.g * jnp.asarray(H)) if (cfg.seed_faithful and cfg.c0 is None) else c_max
+    return SPHParams(c0=c0, rho0=cfg.rho0, gamma=cfg.gamma, alpha=cfg.alpha, eps_xsph=cfg.eps_xsph,
+                     delta=cfg.delta, nu=cfg.nu, p_atm=0.0, g=cfg.g, body=0.0, wall_coef=cfg.wall_coef, dt=dt)
+
+
+class Waterfall:
+    """Everything H-independent of a waterfall (model, layout, static params) plus jnp builders in H."""
+
+    def __init__(self, cfg: WaterfallConfig, outside_height=None):
+        check_dtype(cfg)
+        cfg.validate()
+        self.cfg = cfg
+        self.rcfg = resolved(cfg)
+        self.physics = physics_for(cfg)
+        self.layout = Layout(self.rcfg, self.physics.cutoff)
+        self.dtype = jnp.dtype(cfg.dtype)
+        self.spec = NeighborSpec(box=self.layout.box, cutoff=self.physics.cutoff, skin=0.3 * cfg.dp)
+        self.model = make_model(self.physics, self.spec,
+                                self.make_outside(cfg.height if outside_height is None else outside_height))
+        self.mass = cfg.rho0 * cfg.dp ** 2
+        is_fluid = np.arange(self.layout.n) < self.layout.n_fluid
+        _, normal = self.layout.walls_physical(0.0)
+        nrm = None
+        if self.physics.wall == "repulsive":
+            nrm = np.zeros((self.layout.n, 2))
+            nrm[~is_fluid] = normal
+            nrm = jnp.asarray(nrm, self.dtype)
+        self.consts = Consts(jnp.asarray(is_fluid), nrm)
+        self.n_steps = int(math.ceil(cfg.t_end / float(params_for(cfg, self.physics).dt) - 1e-9))
+
+    def make_outside(self, H):
+        """Fluid inside a wall: past the first wall layer's centre line (floor, back, right wall, ledge)."""
+        lay, dp = self.layout, self.cfg.dp
+        ox, oy = lay.origin
+        x_e, L = lay.x_edge, lay.tank_length
+
+        def outside(x):
+            px, py = x[:, 0] - ox, x[:, 1] - oy
+            return (py < -0.5 * dp) | (px > L + 0.5 * dp) | (px < -0.5 * dp) | \
+                ((px < x_e - 0.5 * dp) & (py < H - 0.5 * dp))
+        return outside
+
+    def params(self, H=None) -> SPHParams:
+        return SPHParams(*(jnp.asarray(v, self.dtype) for v in params_for(self.cfg, self.physics, H)))
+
+    def initial_state(self, H) -> State:
+        """State at t = 0 as a jnp function of (a possibly traced) H; positions in box coordinates."""
+        H = jnp.asarray(H, self.dtype)
+        lay = self.layout
+        fluid, depth = lay.fluid_physical(H)
+        walls, _ = lay.walls_physical(H)
+        pos = jnp.concatenate([fluid, walls]).astype(self.dtype) + jnp.asarray(lay.origin, self.dtype)
+        p = params_for(self.cfg, self.physics, H)
+        d = np.concatenate([depth, np.zeros(lay.n_wall)])
+        rho = eos.density(self.physics.eos, p.rho0 * p.g * jnp.asarray(d, self.dtype), p)
+        rho = jnp.where(self.consts.is_fluid, rho, self.cfg.rho0).astype(self.dtype)
+        return State(pos, jnp.zeros_like(pos), rho if self.physics.density == "continuity" else None)
+
+    def height_of(self, state: State):
+        """H read back from the state (the top shelf row sits at H - dp/2; walls never move): differentiable."""
+        return state.pos[self.layout.i_shelf, 1] - self.layout.origin[1] + 0.5 * self.cfg.dp
+
+    def zone(self, H):
+        """(x0, x1, y0, y1) of the calculation zone in physical coordinates (m)."""
+        c = self.cfg
+        return (c.ledge_length, c.ledge_length + c.zone_length, H - c.zone_depth, H)
+
+    def to_physical(self, pos):
+        return np.asarray(pos) - self.layout.origin
+
+    def observer(self):
+        """observe(state, params, consts) -> per-step scalars (J/m): E_zone (hard box), E_zone_smooth (window
+        ``window_dp`` dp), E_total (all fluid), E_kin, E_elastic, n_zone.  H is read from the state."""
+        from jaxsph import observables as ob
+        lay, cfg, m = self.layout, self.cfg, self.mass
+        org = jnp.asarray(lay.origin, self.dtype)
+        width = cfg.window_dp * cfg.dp
+        kind = self.physics.eos
+
+        def observe(state, p, consts):
+            H = self.height_of(state)
+            pos = state.pos - org
+            rect = self.zone(H)
+            fl = consts.is_fluid
+            wh = ob.box_weight(pos, rect)
+            out = {"E_zone": ob.mechanical_energy(pos, state.vel, fl, m, p.g, 0.0, wh),
+                   "E_zone_smooth": ob.zone_energy(pos, state.vel, fl, m, p.g, rect, 0.0, width),
+                   "E_total": ob.mechanical_energy(pos, state.vel, fl, m, p.g),
+                   "E_kin": ob.kinetic_energy(state.vel, fl, m),
+                   "n_zone": jnp.sum(jnp.where(fl, wh, 0.0))}
+            if state.rho is not None:
+                out["E_elastic"] = ob.elastic_energy(state.rho, fl, m, p, kind)
+            return out
+        return observe
+
+    def meta(self):
+        lay = self.layout
+        return dict(origin=lay.origin.tolist(), n_fluid=lay.n_fluid, n_wall=lay.n_wall, n_particles=lay.n,
+                    wall_layers=lay.layers, box=list(lay.box), v_ref=v_ref_of(self.rcfg), mass=self.mass,
+                    reservoir=[lay.n_res_x, lay.n_res_y], pool=[lay.n_pool_x, lay.n_pool_y],
+                    n_face=lay.n_face, x_edge=lay.x_edge)
+
+
+def build(cfg: WaterfallConfig) -> Setup:
+    """The standard scene entry: a Setup at cfg.height (see module doc)."""
+    wf = Waterfall(cfg)
+    p = wf.params()
+    state = wf.initial_state(cfg.height)
+    meta = wf.meta()
+    meta.update(c0=float(p.c0), dt=float(p.dt), waterfall=wf)
+    return Setup(wf.model, p, state, wf.consts, wf.n_steps, meta)

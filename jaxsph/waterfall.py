@@ -1,0 +1,407 @@
+"""The waterfall study (seed 001): one run, the vmapped height sweep with dE/dH by forward-mode AD, benchmarks.
+
+- ``run_waterfall(overrides, out_dir, progress=True, fatal=None, gif=False, n_frames=22) -> dict``: one height
+  with the host driver ``simulate``; writes summary.json, energy.png (001 fig. 7), snapshot_*.png (fig. 6),
+  ParaView frames (particles.pvd + frames/), optionally waterfall.gif.
+- ``sweep_waterfall(heights, overrides, out_dir, fd_step=0.01, progress=True, autodiff=True) -> dict``: every
+  height H_b and its finite-difference members H_b +- fd_step in ONE jit-compiled call: ``jax.jvp`` of the
+  vmapped run over the B heights (primal = the runs, tangent = d/dH of every observable) and the plain vmapped
+  run over the 2B FD heights (``batched_rollout``).  Writes sweep.json, sweep_energy.png (fig. 12), sweep_mean.png (fig. 13).
+- ``ad_vs_fd_vs_length(t_ends, heights, overrides, fd_step)``: how AD and FD agree as the run gets longer.
+- ``benchmark_step_rate(overrides, n_steps)`` and ``benchmark_batch(overrides, B, n_steps)``.
+
+The differentiated quantity is the time mean of the smooth-window zone energy E_zone_smooth (J/m); the hard-box
+mean E_mean is reported next to it.  H enters the run through the initial positions (ledge, reservoir), the
+zone rectangle (read back from the ledge particles) and, for seed_faithful, c = sqrt(g H).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import neighbors as nb
+from jaxsph.config import override, to_dict
+from jaxsph.flags import Flag, SimulationError, describe
+from jaxsph.io import FrameWriter, plot_particles, plot_series, plot_xy, write_json
+from jaxsph.observables import energy_budget
+from jaxsph.run import FATAL_DEFAULT, rollout, simulate
+from jaxsph.scenes.waterfall import PAPER, Waterfall, WaterfallConfig
+from jaxsph.sph.state import State
+
+SERIES_POINTS = 400  # series in the JSON are subsampled to about this many points
+
+
+def make_config(overrides: Optional[dict] = None, **kw) -> WaterfallConfig:
+    cfg = override(WaterfallConfig(), dict(overrides or {}))
+    if kw:
+        cfg = override(cfg, kw)
+    return cfg
+
+
+def _sub(t, y, n=SERIES_POINTS):
+    k = max(1, int(math.ceil(len(t) / n)))
+    return [float(v) for v in np.asarray(t)[::k]], [float(v) for v in np.asarray(y)[::k]]
+
+
+def _frame_fields(wf: Waterfall):
+    def fields(state, p, consts):
+        vel = np.asarray(state.vel)
+        return {"pos": wf.to_physical(state.pos), "vel": vel, "rho": np.asarray(state.rho),
+                "speed": np.linalg.norm(vel, axis=-1), "is_fluid": np.asarray(consts.is_fluid)}
+    return fields
+
+
+def _limits(wf: Waterfall):
+    c = wf.cfg
+    dpL = wf.layout.layers * c.dp
+    return (-dpL - 0.02, c.tank_length + dpL + 0.02), (-dpL - 0.02, max(c.tank_height, c.height + c.reservoir_height) + 0.05)
+
+
+def geometry_figure(path, overrides: Optional[dict] = None, height: Optional[float] = None) -> Path:
+    """docs/waterfall_geometry.png: the initial particles with the calculation zone outlined."""
+    cfg = make_config(overrides)
+    H = cfg.height if height is None else height
+    wf = Waterfall(cfg)
+    s = wf.initial_state(H)
+    xl, yl = _limits(wf)
+    lay = wf.layout
+    title = (f"waterfall H = {H} m, dp = {cfg.dp} m: {lay.n_fluid} fluid, {lay.n_wall} wall ({lay.layers} layers)")
+    return plot_particles(path, wf.to_physical(s.pos), color=np.asarray(s.rho), clabel="density (kg/m$^3$)",
+                          is_fluid=np.asarray(wf.consts.is_fluid), rect=wf.zone(H), xlim=xl, ylim=yl,
+                          title=title, figsize=(9.0, 5.5))
+
+
+def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = None, progress: bool = True,
+                  fatal: Optional[int] = None, gif: bool = False, n_frames: int = 22) -> dict:
+    """One waterfall run at ``height`` (see module doc).  Returns the summary dict (also summary.json).
+
+    ``fatal``: flags that stop the run (default: NaN, density range, time step, left box, wall crossing).  A
+    SimulationError is caught and reported in the summary ("failed"), with no series.
+    """
+    cfg = make_config(overrides)
+    wf = Waterfall(cfg)
+    p = wf.params()
+    H = cfg.height
+    s0 = wf.initial_state(H)
+    observe = wf.observer()
+    n = wf.n_steps
+    out = Path(out_dir) if out_dir is not None else None
+    frame_every = max(1, n // max(1, n_frames)) if out is not None else 0
+    writer = FrameWriter(out, "particles") if out is not None else None
+
+    def on_frame(step, frame):
+        writer.write(step, frame[0], frame[1])
+
+    summary = {"case": "waterfall", "height": H, "settings": to_dict(cfg), "n_particles": wf.layout.n,
+               "n_fluid": wf.layout.n_fluid, "n_wall": wf.layout.n_wall, "wall_layers": wf.layout.layers,
+               "dp": cfg.dp, "t_end": cfg.t_end, "dt": float(p.dt), "c0": float(p.c0), "n_steps": n,
+               "zone": list(map(float, wf.zone(H))), "paper": PAPER,
+               "velocity_convention": "state.vel = v_{n+1/2} used with x_{n+1} (leapfrog half-step lag)"}
+    try:
+        res = simulate(wf.model, p, s0, wf.consts, n, observe=observe, frame_every=frame_every,
+                       frame_fields=_frame_fields(wf) if out is not None else None, progress=progress,
+                       fatal=FATAL_DEFAULT if fatal is None else fatal, on_frame=on_frame if writer else None)
+    except SimulationError as e:
+        summary.update(failed={"step": e.step, "time": e.time, "particle": e.particle, "flags": describe(e.flags),
+                               "message": str(e)}, E_mean=None)
+        if writer:
+            writer.close()
+        if out is not None:
+            write_json(out / "summary.json", summary)
+        return summary
+    if writer:
+        writer.close()
+    o = {k: np.asarray(v, float) for k, v in res.observables.items()}
+    t = res.times
+    e0 = float(observe(s0, p, wf.consts)["E_total"])
+    budget = energy_budget(np.concatenate([[e0], o["E_total"]]))
+    health = res.health
+    summary.update(
+        E_mean=float(o["E_zone"].mean()), E_mean_smooth=float(o["E_zone_smooth"].mean()),
+        smooth_minus_hard_mean=float(o["E_zone_smooth"].mean() - o["E_zone"].mean()),
+        n_zone_mean=float(o["n_zone"].mean()),
+        E_total_0=e0, E_total_end=float(o["E_total"][-1]), E_dissipated_end=budget["E_dissipated_end"],
+        budget_residual=budget["residual_max"],
+        E_elastic_end=float(o["E_elastic"][-1]) if "E_elastic" in o else None,
+        viscous_work="not computed: observe(state, params, consts) has no neighbour list; E_dissipated = "
+                     "E_total(0) - E_total(t) lumps viscosity, density diffusion and the elastic energy change",
+        wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s,
+        particle_steps_per_s=wf.layout.n * n / max(res.wall_time_s, 1e-9),
+        neighbor_capacity=res.capacity, neighbor_regrows=res.regrows,
+        flags_seen=describe(int(health.flags)), max_wall_crossings=int(health.crossings),
+        series={})
+    for k in ("E_zone", "E_zone_smooth", "E_total", "E_kin", "n_zone"):
+        summary["series"]["t"], summary["series"][k] = _sub(t, o[k])
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        paper_val = dict(zip(PAPER["heights"], PAPER["E_mean"])).get(round(H, 4))
+        hl = {f"mean {summary['E_mean']:.2f} J/m": summary["E_mean"]}
+        if paper_val is not None:
+            hl[f"001 mean {paper_val} J"] = paper_val
+        plot_series(out / "energy.png", t, {"zone (hard box)": o["E_zone"], "zone (smooth window)": o["E_zone_smooth"]},
+                    ylabel="mechanical energy in zone (J/m)", hlines=hl,
+                    title=f"waterfall H = {H} m, dp = {cfg.dp} m (001 fig. 7)")
+        plot_series(out / "budget.png", np.concatenate([[0.0], t]),
+                    {"E_total": np.concatenate([[e0], o["E_total"]]), "E_dissipated": budget["E_dissipated"],
+                     "E_total + E_dissipated": np.concatenate([[e0], o["E_total"]]) + budget["E_dissipated"]},
+                    ylabel="energy (J/m)", title="energy budget (all fluid)")
+        xl, yl = _limits(wf)
+        frames = res.frames
+        vmax = max(float(np.max(f["speed"][f["is_fluid"]])) for _, f in frames) if frames else None
+        snaps = []
+        for frac in (0.0, 0.1, 0.25, 0.5, 1.0):
+            k = int(np.argmin([abs(tt - frac * cfg.t_end) for tt, _ in frames]))
+            tt, f = frames[k]
+            path = out / f"snapshot_t{tt:.2f}.png"
+            plot_particles(path, f["pos"], color=f["speed"], is_fluid=f["is_fluid"], rect=wf.zone(H), xlim=xl,
+                           ylim=yl, vmin=0.0, vmax=vmax, title=f"H = {H} m, t = {tt:.2f} s (001 fig. 6)",
+                           figsize=(9.0, 5.5))
+            snaps.append(path.name)
+        summary["snapshots"] = snaps
+        summary["paraview"] = "particles.pvd"
+        if gif:
+            from jaxsph.io import animate_particles
+            animate_particles(out / "waterfall.gif", frames, rect=wf.zone(H), xlim=xl, ylim=yl, vmin=0.0, vmax=vmax,
+                              max_frames=60)
+            summary["gif"] = "waterfall.gif"
+        write_json(out / "summary.json", summary)
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------- the sweep
+
+def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: int, fatal: int = FATAL_DEFAULT):
+    """``n_steps`` of B members at once (leading axis B of params_b, state_b, nbrs_b; consts shared).
+
+    Like ``jaxsph.run.rollout`` under ``vmap``, except for the neighbour list: under ``vmap`` jax-md's
+    "rebuild only when a particle moved past skin/2" ``lax.cond`` becomes a select and the list is rebuilt
+    every step (measured 2.9x slower at B = 1); here ONE ``lax.cond`` on "any member needs a rebuild" guards
+    the vmapped update.  Differentiable (jvp) in params_b and state_b.
+    Returns (final states, observables (B, n_steps), health (B,), nbrs)."""
+    from jaxsph.run import Health, healthy
+    thr = (model.spec.skin / 2.0) ** 2
+    v_step = jax.vmap(model.step, in_axes=(0, 0, 0, None))
+    v_check = jax.vmap(model.check, in_axes=(0, 0, None))
+    v_obs = jax.vmap(observe, in_axes=(0, 0, None))
+    fn = nb.make(model.spec)
+    v_update = jax.vmap(fn.update)
+    B = state_b.pos.shape[0]
+
+    def body(carry, _):
+        state, nbrs, h, k = carry
+        d2 = jnp.sum((state.pos - nbrs.reference_position) ** 2, -1)
+        need = jnp.any(jax.lax.stop_gradient(d2) > thr)
+        nbrs = jax.lax.cond(need, lambda n: v_update(state.pos, n), lambda n: n, nbrs)
+        state = v_step(state, nbrs, params_b, consts)
+        flags, part, cross = v_check(state, params_b, consts)
+        first = (h.step < 0) & ((flags & fatal) != 0)
+        h = Health(h.flags | flags, jnp.where(first, k, h.step), jnp.where(first, part, h.particle),
+                   jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
+        return (state, nbrs, h, k + 1), v_obs(state, params_b, consts)
+
+    h0 = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,)), healthy())
+    (state, nbrs, h, _), obs = jax.lax.scan(body, (state_b, nbrs_b, h0, jnp.zeros((), jnp.int32)), None,
+                                            length=n_steps)
+    obs = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1), obs)
+    return state, obs, h, nbrs
+
+
+def _member_fns(wf: Waterfall, n_steps: int):
+    """primal(H_b, nbrs_b) and with_tangent(H_b, nbrs_b): batched runs from heights H_b (B,)."""
+    observe = wf.observer()
+
+    def primal(Hb, nbrs):
+        s0 = jax.vmap(wf.initial_state)(Hb)
+        p = jax.vmap(wf.params)(Hb)
+        _, obs, health, nb_out = batched_rollout(wf.model, observe, p, s0, wf.consts, nbrs, n_steps)
+        return obs, health, nb_out.did_buffer_overflow
+
+    def with_tangent(Hb, nbrs):
+        def f(Hb):
+            obs, health, over = primal(Hb, nbrs)
+            return obs, (health, over)
+        obs, dobs, aux = jax.jvp(f, (Hb,), (jnp.ones_like(Hb),), has_aux=True)
+        return obs, dobs, aux[0], aux[1]
+
+    return primal, with_tangent
+
+
+def _batch_nbrs(wf: Waterfall, Hs, headroom=1.5):
+    fn = nb.make(wf.spec)
+    pos = jax.vmap(lambda H: wf.initial_state(H).pos)(jnp.asarray(Hs, wf.dtype))
+    nbrs = nb.allocate_batch(fn, pos, wf.spec)
+    return fn, pos, nb.grow_batch(fn, pos, wf.spec, nbrs, factor=headroom)
+
+
+def _health_list(health):
+    h = jax.device_get(health)
+    return [{"flags": describe(int(f)), "fatal_step": int(s), "fatal": describe(int(ff)), "max_wall_crossings": int(c)}
+            for f, s, ff, c in zip(np.atleast_1d(h.flags), np.atleast_1d(h.step), np.atleast_1d(h.first_flags),
+                                   np.atleast_1d(h.crossings))]
+
+
+def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, autodiff: bool = True,
+               n_steps: Optional[int] = None, max_regrows: int = 4):
+    """Run the batch (see module doc); returns (raw dict of numpy arrays, Waterfall, timing dict)."""
+    heights = [float(h) for h in heights]
+    members_fd = [h + s * fd_step for h in heights for s in (-1.0, 1.0)] if fd_step else []
+    all_h = heights + members_fd
+    cfg = make_config(overrides, height=max(all_h))
+    wf = Waterfall(cfg, outside_height=min(all_h))
+    n = wf.n_steps if n_steps is None else int(n_steps)
+    primal, with_tangent = _member_fns(wf, n)
+    B, F = len(heights), len(members_fd)
+
+    def batch(hc, hf, nb_c, nb_f):
+        if autodiff:
+            obs_c, dobs_c, h_c, o_c = with_tangent(hc, nb_c)
+        else:
+            obs_c, h_c, o_c = primal(hc, nb_c)
+            dobs_c = None
+        res_f = primal(hf, nb_f) if F else None
+        return obs_c, dobs_c, h_c, o_c, res_f
+
+    fn, pos, nbrs = _batch_nbrs(wf, all_h)
+    hc = jnp.asarray(heights, wf.dtype)
+    hf = jnp.asarray(members_fd if F else [0.0], wf.dtype)
+    timing = {}
+    for _ in range(max_regrows + 1):
+        nb_c = jax.tree_util.tree_map(lambda x: x[:B], nbrs)
+        nb_f = jax.tree_util.tree_map(lambda x: x[B:], nbrs)
+        t0 = time.perf_counter()
+        comp = jax.jit(batch).lower(hc, hf, nb_c, nb_f).compile()
+        timing["compile_time_s"] = time.perf_counter() - t0
+        try:
+            ma = comp.memory_analysis()
+            timing["batch_memory_mb"] = float((ma.temp_size_in_bytes + ma.argument_size_in_bytes
+                                               + ma.output_size_in_bytes) / 2**20)
+        except Exception:  # pragma: no cover - backend without memory analysis
+            timing["batch_memory_mb"] = None
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(comp(hc, hf, nb_c, nb_f))
+        timing["wall_time_s"] = time.perf_counter() - t0
+        over = bool(np.any(np.asarray(out[3]))) or (F and bool(np.any(np.asarray(out[4][2]))))
+        if not over:
+            break
+        nbrs = nb.grow_batch(fn, pos, wf.spec, nbrs)
+    else:
+        raise SimulationError(int(Flag.NEIGHBOR_OVERFLOW), n, float("nan"), -1)
+    obs_c, dobs_c, h_c, _, res_f = out
+    raw = {"heights": np.asarray(heights), "fd_heights": np.asarray(members_fd), "n_steps": n,
+           "dt": float(wf.params(heights[0]).dt),
+           "obs": {k: np.asarray(v) for k, v in obs_c.items()},
+           "dobs": {k: np.asarray(v) for k, v in dobs_c.items()} if dobs_c is not None else None,
+           "health": _health_list(h_c),
+           "obs_fd": {k: np.asarray(v) for k, v in res_f[0].items()} if F else None,
+           "health_fd": _health_list(res_f[1]) if F else None,
+           "neighbor_capacity": int(np.asarray(nbrs.max_occupancy)) if np.ndim(nbrs.max_occupancy) == 0
+           else int(nbrs.max_occupancy)}
+    return raw, wf, timing
+
+
+def _slope(h, e):
+    h, e = np.asarray(h, float), np.asarray(e, float)
+    if len(h) < 2:
+        return None
+    return float(np.polyfit(h, e, 1)[0])
+
+
+def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional[Path] = None,
+                    fd_step: float = 0.01, progress: bool = True, autodiff: bool = True) -> dict:
+    """All heights and their +-fd_step members in one jit call; dE/dH by jax.jvp and by central differences of
+    the time-mean smooth zone energy.  Returns (and writes to out_dir/sweep.json) the result dict."""
+    if progress:
+        print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members in one "
+              "jit call (no progress bar inside a compiled batch)", flush=True)
+    raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff)
+    cfg = wf.cfg
+    o = raw["obs"]
+    e_mean = o["E_zone"].mean(-1)
+    e_smooth = o["E_zone_smooth"].mean(-1)
+    res = {"case": "waterfall_sweep", "heights": [float(h) for h in raw["heights"]],
+           "E_mean": [float(v) for v in e_mean], "E_mean_smooth": [float(v) for v in e_smooth],
+           "smooth_minus_hard": [float(a - b) for a, b in zip(e_smooth, e_mean)],
+           "slope_J_per_m": _slope(raw["heights"], e_mean),
+           "slope_smooth_J_per_m": _slope(raw["heights"], e_smooth),
+           "dE_dH_autodiff": [float(v) for v in raw["dobs"]["E_zone_smooth"].mean(-1)] if raw["dobs"] else None,
+           "dE_dH_fd": None, "fd_step": fd_step,
+           "paper": {k: PAPER[k] for k in ("heights", "E_mean", "slope_J_per_m")},
+           "n_particles": wf.layout.n, "n_fluid": wf.layout.n_fluid, "n_wall": wf.layout.n_wall,
+           "dp": cfg.dp, "t_end": cfg.t_end, "n_steps": raw["n_steps"], "dt": raw["dt"],
+           "batch_members": len(raw["heights"]) + len(raw["fd_heights"]),
+           "wall_time_s": timing["wall_time_s"], "compile_time_s": timing["compile_time_s"],
+           "batch_memory_mb": timing["batch_memory_mb"], "neighbor_capacity": raw["neighbor_capacity"],
+           "health": raw["health"], "seed_faithful": cfg.seed_faithful,
+           "method": "one jax.jit: vmap(jax.jvp(run)) over heights + vmap(run) over H +- fd_step; "
+                     "dE/dH of the time mean of E_zone_smooth"}
+    if raw["obs_fd"] is not None:
+        ef = raw["obs_fd"]["E_zone_smooth"].mean(-1).reshape(-1, 2)
+        res["dE_dH_fd"] = [float((b - a) / (2 * fd_step)) for a, b in ef]
+        res["E_mean_smooth_fd_members"] = ef.tolist()
+        res["health_fd"] = raw["health_fd"]
+        if res["dE_dH_autodiff"] is not None:
+            res["ad_fd_rel_diff"] = [abs(a - f) / max(abs(f), 1e-12) for a, f in zip(res["dE_dH_autodiff"],
+                                                                                   res["dE_dH_fd"])]
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        t = raw["dt"] * np.arange(1, raw["n_steps"] + 1)
+        plot_series(out / "sweep_energy.png", t, {f"H = {h:.3g} m": o["E_zone"][b] for b, h in enumerate(raw["heights"])},
+                    ylabel="mechanical energy in zone (J/m)", title=f"zone energy per height, dp = {cfg.dp} m (001 fig. 12)")
+        plot_xy(out / "sweep_mean.png", raw["heights"], {"jaxsph hard box": e_mean, "jaxsph smooth window": e_smooth},
+                extra_points={"001": (PAPER["heights"], PAPER["E_mean"])}, xlabel="waterfall height H (m)",
+                ylabel="time-mean zone energy (J/m)", title=f"mean zone energy vs height (001 fig. 13), dp = {cfg.dp} m")
+        res["series_t"], _ = _sub(t, t)
+        res["series_E_zone"] = [_sub(t, o["E_zone"][b])[1] for b in range(len(raw["heights"]))]
+        write_json(out / "sweep.json", res)
+    return res
+
+
+def ad_vs_fd_vs_length(t_ends, heights, overrides: Optional[dict] = None, fd_step: float = 0.01) -> dict:
+    """AD and FD dE/dH for each run length (one batched call per length)."""
+    rows = []
+    for te in t_ends:
+        r = sweep_waterfall(heights, dict(overrides or {}, t_end=te), None, fd_step, progress=False)
+        rows.append({"t_end": te, "heights": r["heights"], "dE_dH_autodiff": r["dE_dH_autodiff"],
+                     "dE_dH_fd": r["dE_dH_fd"], "rel_diff": r.get("ad_fd_rel_diff"), "E_mean_smooth": r["E_mean_smooth"],
+                     "wall_time_s": r["wall_time_s"], "n_steps": r["n_steps"]})
+    return {"fd_step": fd_step, "rows": rows}
+
+
+# ---------------------------------------------------------------------------------------------- benchmarks
+
+def benchmark_step_rate(overrides: Optional[dict] = None, n_steps: int = 300) -> dict:
+    """Particle-steps/s of a short ``simulate`` run; extrapolated wall time to the config's t_end."""
+    cfg = make_config(overrides)
+    wf = Waterfall(cfg)
+    p = wf.params()
+    res = simulate(wf.model, p, wf.initial_state(cfg.height), wf.consts, n_steps, observe=wf.observer(),
+                   progress=False)
+    rate = wf.layout.n * n_steps / res.wall_time_s
+    return {"dp": cfg.dp, "n_particles": wf.layout.n, "n_fluid": wf.layout.n_fluid, "n_wall": wf.layout.n_wall,
+            "n_steps_measured": n_steps, "wall_time_s": res.wall_time_s, "compile_time_s": res.compile_time_s,
+            "particle_steps_per_s": rate, "steps_per_s": n_steps / res.wall_time_s,
+            "n_steps_full": wf.n_steps, "extrapolated_full_run_s": wf.n_steps / (n_steps / res.wall_time_s),
+            "dt": float(p.dt), "t_end": cfg.t_end}
+
+
+def benchmark_batch(overrides: Optional[dict] = None, B: int = 3, n_steps: int = 200, h0: float = 0.35,
+                    h1: float = 0.55) -> dict:
+    """Wall time of a B-member primal batch (one vmapped jit) against one member; ratio = batch / (B x single)."""
+    hs = list(np.linspace(h0, h1, B)) if B > 1 else [h1]
+    _, _, t1 = sweep_core([h1], overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
+    _, _, tb = sweep_core(hs, overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
+    return {"B": B, "n_steps": n_steps, "single_s": t1["wall_time_s"], "batch_s": tb["wall_time_s"],
+            "ratio_batch_over_B_singles": tb["wall_time_s"] / (B * t1["wall_time_s"]),
+            "batch_memory_mb": tb["batch_memory_mb"], "single_memory_mb": t1["batch_memory_mb"]}
+
+
+__all__ = ["run_waterfall", "sweep_waterfall", "sweep_core", "ad_vs_fd_vs_length", "benchmark_step_rate",
+           "benchmark_batch", "geometry_figure", "make_config"]

@@ -1,0 +1,69 @@
+"""Calibration: config and overrides, the optimiser's non-finite guard, and a short twin run end to end."""
+
+import math
+
+import numpy as np
+import pytest
+
+from jaxsph.calibrate import CalibrationConfig, calibrate_eos, fit_adam
+from jaxsph.config import ConfigError, override
+
+
+def test_config_overrides_and_validation():
+    cfg = override(CalibrationConfig(), {"true_c0": "12", "init_c0": "20", "fit": "c0,rho0", "iterations": "3"})
+    assert cfg.true_c0 == 12.0 and cfg.init_c0 == 20.0 and cfg.fit_names() == ("c0", "rho0")
+    with pytest.raises(ConfigError, match="fit"):
+        override(CalibrationConfig(), {"fit": "c0,beta"})
+    with pytest.raises(ConfigError, match="fit"):
+        override(CalibrationConfig(), {"experiment": "buchner", "fit": "gamma"})
+    with pytest.raises(ConfigError, match="experiment"):
+        override(CalibrationConfig(), {"experiment": "nope"})
+
+
+def _quadratic(target, bad_at=()):
+    calls = {"n": 0}
+
+    def vg(x):
+        i = calls["n"]
+        calls["n"] += 1
+        val = sum((math.log(x[k]) - math.log(target[k])) ** 2 for k in x)
+        g = {k: 2 * (math.log(x[k]) - math.log(target[k])) / x[k] for k in x}
+        if i in bad_at:
+            return float("nan"), {k: float("nan") for k in x}, True
+        return val, g, True
+    return vg
+
+
+def test_adam_on_log_parameters_converges():
+    target = {"c0": 15.0, "alpha": 0.1}
+    h = fit_adam(_quadratic(target), {"c0": 22.5, "alpha": 0.05}, 150, 0.1, 0.003, 1.0,
+                 {"c0": 1.0, "alpha": 1e-3}, {"c0": 100.0, "alpha": 1.0})
+    for k, v in target.items():
+        assert h["best"][k] == pytest.approx(v, rel=1e-2)
+    assert h["skipped"] == [] and h["stopped"] is None
+
+
+def test_non_finite_step_is_skipped_and_state_not_corrupted():
+    target = {"c0": 15.0, "alpha": 0.1}
+    h = fit_adam(_quadratic(target, bad_at={3, 4}), {"c0": 22.5, "alpha": 0.05}, 150, 0.1, 0.003, 1.0,
+                 {"c0": 1.0, "alpha": 1e-3}, {"c0": 100.0, "alpha": 1.0})
+    assert h["skipped"] == [3, 4] and len(h["messages"]) == 2 and "skipped" in h["messages"][0]
+    assert h["stopped"] is None
+    assert all(np.isfinite(v) for k in h["params"] for v in h["params"][k])
+    for k, v in target.items():  # the optimiser still converges: its moments were never fed a NaN
+        assert h["best"][k] == pytest.approx(v, rel=1e-2)
+    # too many consecutive bad steps: a clear stop
+    h = fit_adam(_quadratic(target, bad_at=set(range(2, 100))), {"c0": 22.5, "alpha": 0.05}, 50, 0.1, 0.003,
+                 1.0, {"c0": 1.0, "alpha": 1e-3}, {"c0": 100.0, "alpha": 1.0}, max_bad_steps=3)
+    assert h["stopped"] and "consecutive" in h["stopped"] and h["iterations"] == 4
+
+
+def test_twin_short_run_json_and_descent():
+    res = calibrate_eos({"iterations": 3, "t_end": 0.01, "dtype": "float32", "init_c0": 21.0,
+                         "init_alpha": 0.05}, progress=False)
+    for key in ("true", "initial", "recovered", "rel_error", "iterations", "loss_history", "wall_time_s"):
+        assert key in res
+    assert res["iterations"] == 3 and len(res["loss_history"]) == 4
+    assert res["initial"] == {"c0": 21.0, "alpha": 0.05} and res["true"] == {"c0": 15.0, "alpha": 0.1}
+    assert min(res["loss_history"][1:]) < res["loss_history"][0]
+    assert res["rel_error"]["c0"] < res["initial_rel_error"]["c0"]

@@ -1,0 +1,103 @@
+"""Whole-run gradients (float64): AD against central finite differences through 200 steps of a small dam break
+for c0, rho0, alpha and the column height; grad of vmap = vmap of grad; checkpointed = plain gradients;
+truncation changes only the gradient, not the values."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from jaxsph import gradients as G  # noqa: E402
+from jaxsph.config import override  # noqa: E402
+from jaxsph.scenes import dam_break  # noqa: E402
+
+N_STEPS = 200
+
+
+@pytest.fixture(scope="module")
+def problem():
+    cfg = override(dam_break.DamBreakConfig(), {"dp": 0.05715 / 8, "dtype": "float64"})
+    s = dam_break.build(cfg)
+    observe = G.observer(s, probes=[[0.5 * cfg.dp, 0.2 * s.meta["H"]], [0.5 * s.meta["a"], 0.5 * cfg.dp]])
+    nbrs = G.allocate_neighbors(s, 1.5)
+
+    def loss_of_obs(obs, state):
+        return jnp.mean(obs["front"]) / s.meta["a"] + jnp.mean(obs["pressure"]) / 1000.0
+
+    theta = {"c0": s.params.c0, "rho0": s.params.rho0, "alpha": s.params.alpha,
+             "height": jnp.asarray(s.meta["H"], jnp.float64)}
+    return s, observe, nbrs, loss_of_obs, theta
+
+
+def test_initial_state_matches_scene(problem):
+    s, *_ = problem
+    st = G.initial_state(s, s.params)
+    np.testing.assert_allclose(np.asarray(st.pos), np.asarray(s.state0.pos), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(st.rho), np.asarray(s.state0.rho), rtol=1e-12)
+
+
+def test_ad_matches_central_fd(problem):
+    s, observe, nbrs, loss_of_obs, theta = problem
+    loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, with_aux=True)
+    f = jax.jit(lambda th: loss(th)[0])
+    (val, (obs, health, overflow)), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(theta)
+    assert not bool(overflow) and int(health.step) < 0
+    assert obs["front"].shape == (N_STEPS,)
+    # the front moved and the pressure probe saw the column: the gradients are not trivially zero
+    assert float(obs["front"][-1]) > float(obs["front"][0])
+    for k in ("c0", "rho0", "alpha", "height"):
+        fd = G.central_fd(f, theta, k, 1e-5)
+        rel = abs(float(g[k]) - fd) / abs(fd)
+        assert rel < 1e-4, (k, float(g[k]), fd, rel)
+    # forward-mode agrees with reverse mode (jvp along c0)
+    tangent = {k: jnp.zeros_like(v) for k, v in theta.items()}
+    tangent["c0"] = jnp.ones_like(theta["c0"])
+    _, dv = jax.jit(lambda th, t: jax.jvp(f, (th,), (t,)))(theta, tangent)
+    assert abs(float(dv) - float(g["c0"])) <= 1e-8 * abs(float(g["c0"]))
+
+
+def test_checkpointed_equal_plain_and_truncation(problem):
+    s, observe, nbrs, loss_of_obs, theta = problem
+    th = {"c0": theta["c0"], "alpha": theta["alpha"]}
+    grads = {}
+    for cp in ("none", "step", "nested"):
+        loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint=cp)
+        v, g = jax.jit(jax.value_and_grad(loss))(th)
+        grads[cp] = (float(v), {k: float(x) for k, x in g.items()})
+    for cp in ("step", "nested"):
+        assert grads[cp][0] == pytest.approx(grads["none"][0], rel=1e-12)
+        for k in th:
+            assert grads[cp][1][k] == pytest.approx(grads["none"][1][k], rel=1e-9), (cp, k)
+    # truncated backward pass: same value, different (finite) gradient
+    loss_t = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, truncate=50)
+    v, g = jax.jit(jax.value_and_grad(loss_t))(th)
+    assert float(v) == pytest.approx(grads["none"][0], rel=1e-12)
+    assert all(np.isfinite(float(x)) for x in g.values())
+    assert float(g["c0"]) != pytest.approx(grads["none"][1]["c0"], rel=1e-6)
+
+
+def test_grad_of_vmap_equals_vmap_of_grad(problem):
+    s, observe, nbrs, loss_of_obs, theta = problem
+    n = 100  # the vmapped gradient is the costly compile; the identity does not depend on the horizon
+    loss = G.make_loss(s, n, loss_of_obs, observe, nbrs=nbrs)
+    batch = {"c0": theta["c0"] * jnp.array([1.0, 1.1]), "alpha": theta["alpha"] * jnp.array([1.0, 2.0]),
+             "height": theta["height"] * jnp.array([1.0, 0.98])}
+    g_of_vmap = jax.jit(jax.grad(lambda b: jnp.sum(jax.vmap(loss)(b))))(batch)
+    vmap_of_g = jax.jit(jax.vmap(jax.grad(loss)))(batch)
+    for k in batch:
+        np.testing.assert_allclose(np.asarray(g_of_vmap[k]), np.asarray(vmap_of_g[k]), rtol=1e-10)
+    # and each member equals its own unbatched gradient
+    g1 = jax.jit(jax.grad(loss))({k: v[1] for k, v in batch.items()})
+    for k in batch:
+        assert float(vmap_of_g[k][1]) == pytest.approx(float(g1[k]), rel=1e-9)
+
+
+def test_windowed_mse():
+    a = jnp.arange(8.0)
+    b = jnp.zeros(8)
+    assert float(G.windowed_mse(a, b)) == pytest.approx(float(jnp.mean(a * a)))
+    assert float(G.windowed_mse(a, b, 4)) == pytest.approx(0.5 * (np.mean(np.arange(4.0) ** 2)
+                                                                   + np.mean(np.arange(4.0, 8.0) ** 2)))

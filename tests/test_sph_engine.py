@@ -1,0 +1,155 @@
+"""Engine invariants and consistency: momentum, jit = eager, vmap = loop, overflow recovery, traced terms."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import neighbors as nb
+from jaxsph.flags import Flag, SimulationError
+from jaxsph.neighbors import NeighborSpec
+from jaxsph.params import SPHParams
+from jaxsph.run import rollout, simulate
+from jaxsph.scenes import geometry
+from jaxsph.sph import step as sph_step
+from jaxsph.sph.physics import Physics
+from jaxsph.sph.state import Consts, State
+
+
+def periodic_box(n=16, dp=0.01, **physics):
+    """Fluid filling a periodic square, perturbed velocities, no walls and no gravity."""
+    kw = dict(dim=2, dp=dp, wall=None, gravity=False, viscosity=None, xsph=False, density_diffusion=False)
+    kw.update(physics)
+    ph = Physics(**kw)
+    pos = geometry.lattice([0, 0], [n * dp, n * dp], dp)
+    rng = np.random.default_rng(1)
+    pos = pos + rng.uniform(-0.05, 0.05, pos.shape) * dp
+    vel = rng.normal(0, 0.05, pos.shape)
+    vel -= vel.mean(0)
+    spec = NeighborSpec(box=(n * dp, n * dp), cutoff=ph.cutoff, skin=0.3 * dp, periodic=True)
+    model = sph_step.make_model(ph, spec)
+    rho = np.full(len(pos), 1000.0) * (1 + rng.normal(0, 1e-3, len(pos)))
+    state = State(jnp.asarray(pos, jnp.float32), jnp.asarray(vel, jnp.float32),
+                  None if ph.density == "summation" else jnp.asarray(rho, jnp.float32))
+    params = SPHParams(c0=10.0, dt=2e-4, alpha=0.1).astype(jnp.float32)
+    return model, params, state, Consts(jnp.ones(len(pos), bool))
+
+
+def _momentum(state):
+    return np.asarray(state.vel, np.float64).sum(0)
+
+
+@pytest.mark.parametrize("physics", [dict(), dict(viscosity="artificial", xsph=True, density_diffusion=True),
+                                     dict(density="summation", kernel="wendland_c2")])
+def test_momentum_conserved_without_walls(physics):
+    model, p, s0, c = periodic_box(**physics)
+    res = simulate(model, p, s0, c, 300, progress=False)
+    scale = np.abs(np.asarray(s0.vel)).sum()
+    drift = np.abs(_momentum(res.state) - _momentum(s0)).max() / scale
+    assert drift < 1e-4, drift
+    assert np.abs(np.asarray(res.state.vel) - np.asarray(s0.vel)).max() > 1e-4  # something did move
+
+
+def test_jit_equals_eager():
+    model, p, s0, c = periodic_box(viscosity="artificial", density_diffusion=True)
+    fn = nb.make(model.spec)
+    nbrs = nb.allocate(fn, s0.pos, model.spec)
+    with jax.disable_jit():
+        eager = rollout(model, p, s0, c, nbrs, 5)[0]
+    jitted = jax.jit(lambda p: rollout(model, p, s0, c, nbrs, 5)[0])(p)
+    np.testing.assert_allclose(np.asarray(eager.pos), np.asarray(jitted.pos), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(eager.rho), np.asarray(jitted.rho), rtol=1e-6)
+
+
+def test_vmap_over_sound_speed_equals_separate_runs():
+    model, p, s0, c = periodic_box(viscosity="artificial")
+    fn = nb.make(model.spec)
+    nbrs = nb.allocate(fn, s0.pos, model.spec)
+    run = jax.jit(lambda p: rollout(model, p, s0, c, nbrs, 100)[0])
+    c0s = jnp.asarray([8.0, 12.0], jnp.float32)
+    batch = jax.jit(jax.vmap(lambda c0: rollout(model, p._replace(c0=c0), s0, c, nbrs, 100)[0]))(c0s)
+    for b, c0 in enumerate(c0s):
+        single = run(p._replace(c0=c0))
+        np.testing.assert_allclose(np.asarray(batch.pos[b]), np.asarray(single.pos), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(batch.rho[b]), np.asarray(single.rho), rtol=1e-5)
+    assert np.abs(np.asarray(batch.rho[0]) - np.asarray(batch.rho[1])).max() > 1e-3  # the members differ
+
+
+def test_forced_overflow_is_recovered_and_equals_a_clean_run():
+    from jaxsph.scenes import dam_break
+    from jaxsph.config import override
+    s = dam_break.build(override(dam_break.DamBreakConfig(), dict(dp=str(0.05715 / 10), t_end="0.03")))
+    clean = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, progress=False)
+    tiny = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, progress=False, capacity=3, chunk=20)
+    assert tiny.regrows >= 1  # started with 3 slots per particle, needs ~25
+    np.testing.assert_allclose(np.asarray(tiny.state.pos), np.asarray(clean.state.pos), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(tiny.state.rho), np.asarray(clean.state.rho), rtol=1e-5)
+
+
+def test_geometric_growth_terminates_from_capacity_one():
+    model, p, s0, c = periodic_box()
+    res = simulate(model, p, s0, c, 40, progress=False, capacity=1, chunk=10)
+    assert res.regrows >= 1 and res.capacity >= 20  # grown to at least max(fresh size, 2x old)
+
+
+def test_wall_free_scene_traces_no_wall_viscosity_or_xsph():
+    sph_step.TRACE_COUNTS.clear()
+    model, p, s0, c = periodic_box()  # no walls, no viscosity, no XSPH, no diffusion
+    fn = nb.make(model.spec)
+    nbrs = nb.allocate(fn, s0.pos, model.spec)
+    jaxpr = jax.make_jaxpr(lambda p: rollout(model, p, s0, c, nbrs, 3)[0])(p)
+    for term in ("dummy_wall", "repulsive_wall", "artificial_viscosity", "laminar_viscosity", "xsph",
+                 "density_diffusion", "summation_density"):
+        assert sph_step.TRACE_COUNTS.get(term, 0) == 0, term
+    assert "cos" not in str(jaxpr)  # the repulsive wall's P(x) term is absent from the program
+    # a scene that declares them does trace them
+    sph_step.TRACE_COUNTS.clear()
+    model2, p2, s2, c2 = periodic_box(viscosity="artificial", xsph=True)
+    nbrs2 = nb.allocate(nb.make(model2.spec), s2.pos, model2.spec)
+    jax.make_jaxpr(lambda p: rollout(model2, p, s2, c2, nbrs2, 3)[0])(p2)
+    assert sph_step.TRACE_COUNTS["artificial_viscosity"] > 0 and sph_step.TRACE_COUNTS["xsph"] > 0
+
+
+def test_carried_state_holds_only_needed_arrays():
+    model, p, s0, c = periodic_box(density="summation")
+    assert s0.rho is None and c.normal is None
+    fn = nb.make(model.spec)
+    nbrs = nb.allocate(fn, s0.pos, model.spec)
+    out = rollout(model, p, s0, c, nbrs, 3)[0]
+    assert out.rho is None
+    assert len(jax.tree_util.tree_leaves(out)) == 2  # pos and vel only
+
+
+def test_nan_raises_with_step_time_and_particle():
+    model, p, s0, c = periodic_box()
+    bad = s0._replace(vel=s0.vel.at[7, 0].set(jnp.nan))
+    with pytest.raises(SimulationError) as e:
+        simulate(model, p, bad, c, 100, progress=False)
+    assert e.value.step == 0 and e.value.flags & Flag.NAN
+    # within one step the NaN reaches the neighbours of particle 7; the one named is among them
+    dist = np.linalg.norm(np.asarray(s0.pos)[e.value.particle] - np.asarray(s0.pos)[7])
+    assert dist <= model.spec.cutoff + model.spec.skin
+    assert "step 0" in str(e.value) and f"particle {e.value.particle}" in str(e.value)
+
+
+def test_time_step_over_limit_is_flagged_at_run_time():
+    model, p, s0, c = periodic_box()
+    with pytest.raises(SimulationError) as e:
+        simulate(model, p._replace(dt=jnp.float32(5e-3)), s0, c, 100, progress=False)
+    assert e.value.flags & Flag.TIME_STEP
+
+
+def test_forced_time_step_above_limit_is_refused_before_running():
+    from jaxsph.config import ConfigError, override
+    from jaxsph.scenes import dam_break
+    with pytest.raises(ConfigError, match="acoustic stability limit"):
+        dam_break.build(override(dam_break.DamBreakConfig(), {"dt": "0.01"}))
+
+
+def test_memory_of_a_run_does_not_grow_with_steps():
+    model, p, s0, c = periodic_box()
+    res = simulate(model, p, s0, c, 400, progress=False, observe=lambda s, p, c: {"ke": jnp.sum(s.vel ** 2)})
+    assert res.observables["ke"].shape == (400,)
+    assert res.frames == []

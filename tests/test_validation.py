@@ -1,0 +1,24 @@
+"""The validation cases of issue 2 at the resolutions the default suite runs (tolerances as in the issue)."""
+
+from jaxsph import validate
+
+
+def test_hydrostatic_pressure_within_2_percent():
+    r = validate.validate_hydrostatic()
+    assert r["error"] < 0.02 and r["v_max"] < r["v_max_tolerance"], r
+    assert r["passed"]
+
+
+def test_dam_break_front_against_martin_moyce():
+    r = validate.validate_dam_break()
+    assert r["error"] < 0.10 and 0.0 <= r["time_shift_T"] <= 0.2, r
+
+
+def test_poiseuille_against_series_solution():
+    r = validate.validate_poiseuille()
+    assert r["error"] < 0.02, r
+
+
+def test_reference_reader():
+    ref = validate.reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
+    assert ref["T"][0] == 0.0 and ref["Z"][0] == 1.0 and len(ref["T"]) > 10
