@@ -184,10 +184,14 @@ def cmd_calibrate(args):
 
 
 def cmd_study(args):
-    if args.name != "error-vs-runtime":
-        raise ConfigError(f"study: unknown '{args.name}', allowed: error-vs-runtime")
-    from jaxsph.studies import error_vs_runtime
-    return error_vs_runtime(quick=args.quick, overrides=_overrides(args))
+    from jaxsph import studies
+    out = Path(args.out) if args.out else None
+    log = (lambda m: None) if args.json else _log
+    if args.name == "error-vs-runtime":
+        return studies.error_vs_runtime(quick=args.quick, out_dir=out, log=log)
+    if args.name == "stability":
+        return studies.stability(quick=args.quick, out_dir=out, log=log)
+    raise ConfigError(f"study: unknown '{args.name}', allowed: error-vs-runtime, stability")
 
 
 def cmd_bench(args):

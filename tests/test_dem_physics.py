@@ -14,7 +14,8 @@ import pytest  # noqa: E402
 from jaxsph.dem import step as ds  # noqa: E402
 from jaxsph.dem import walls as wl  # noqa: E402
 from jaxsph.neighbors import NeighborSpec  # noqa: E402
-from jaxsph.run import rollout, simulate_fixed  # noqa: E402
+from jaxsph import neighbors as nbm  # noqa: E402
+from jaxsph.run import rollout  # noqa: E402
 
 R = 0.005
 
@@ -42,7 +43,9 @@ def gas(n_side=6, dim=2, friction=True, restitution=0.7, seed=0, periodic=True, 
 def run(model, p, s0, c, n, observe=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        st, obs, health, nb = simulate_fixed(model, p, s0, c, n, observe=observe)
+        fn = nbm.make(model.spec)
+        nbrs = nbm.allocate(fn, s0.pos, model.spec, extra_capacity=8)
+    st, obs, health, nb = jax.jit(lambda p_, s_, c_, n_: rollout(model, p_, s_, c_, n_, n, observe))(p, s0, c, nbrs)
     assert not bool(jnp.any(nb.did_buffer_overflow)) and int(health.flags) == 0
     return st, obs
 
@@ -63,10 +66,9 @@ def test_momentum_conserved_periodic_with_friction():
 @pytest.mark.parametrize("law", ["hertz", "linear"])
 def test_energy_conserved_elastic_frictionless(law):
     model, p, s0, c = gas(friction=False, restitution=1.0, dim=3, n_side=4, law=law, dt_factor=0.01)
-    fn = __import__("jaxsph.neighbors", fromlist=["make"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        nbfn = fn.make(model.spec)
+        nbfn = nbm.make(model.spec)
         nbrs = nbfn.allocate(s0.pos, extra_capacity=16)
 
     def obs(s, p_, c_):
