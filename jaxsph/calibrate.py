@@ -60,9 +60,9 @@ class CalibrationConfig:
     true_alpha: float = setting(0.1, "-", 0.0, 10.0, "twin: true artificial viscosity")
     init_alpha: Optional[float] = setting(None, "-", 0.0, 10.0,
                                           "initial alpha (auto: twin 0.5 x true, measured 0.02)")
-    iterations: int = setting(60, "-", 0, None, "optimiser iterations", lo_open=False)
+    iterations: int = setting(80, "-", 0, None, "optimiser iterations", lo_open=False)
     learning_rate: float = setting(0.1, "-", 0.0, None, "Adam learning rate on log-parameters (start)")
-    lr_final: float = setting(0.003, "-", 0.0, None, "learning rate at the last iteration (exponential decay)")
+    lr_final: float = setting(0.01, "-", 0.0, None, "learning rate at the last iteration (exponential decay)")
     clip: float = setting(1.0, "-", 0.0, None, "optax.clip_by_global_norm threshold")
     max_bad_steps: int = setting(5, "-", 0, None, "stop after this many consecutive non-finite steps")
     bound_lo: float = setting(0.3, "-", 0.0, 1.0, "lower bound of each fitted constant / its initial value")

@@ -73,8 +73,26 @@ def resolve_config(scene, overrides):
     return mod, override(_config_class(mod)(), overrides)
 
 
+def _resume_args(args):
+    """Scene and settings of the run in ``--resume DIR`` (its run.json and config.toml)."""
+    d = Path(args.resume)
+    meta_path, cfg_path = d / "run.json", d / "config.toml"
+    if not (meta_path.is_file() and cfg_path.is_file() and (d / "checkpoint.npz").is_file()):
+        raise ConfigError(f"--resume: {d} holds no resumable run (run.json, config.toml and checkpoint.npz needed)")
+    meta = json.loads(meta_path.read_text())
+    args.scene = meta["scene"]
+    args.frames = meta.get("frames", args.frames)
+    args.out = str(d)
+    args.config = str(cfg_path)
+    args.set = []
+    return True
+
+
 def cmd_run(args):
+    resume = _resume_args(args) if args.resume else False
     scene = args.scene
+    if scene is None:
+        raise UsageError("run: a scene is required (or --resume DIR)")
     if scene not in SPH_SCENES + DEM_SCENES:
         raise ConfigError(f"scene: unknown '{scene}', allowed: {', '.join(SPH_SCENES + DEM_SCENES)}")
     ov = _overrides(args)
@@ -93,24 +111,32 @@ def cmd_run(args):
     mod, cfg = resolve_config(scene, ov)
     setup = mod.build(cfg)
     out = Path(args.out) if args.out else Path("runs") / scene
-    return run_sph(scene, cfg, setup, out, progress=not args.json, frames=args.frames)
+    return run_sph(scene, cfg, setup, out, progress=not args.json, frames=args.frames, resume=resume)
 
 
-def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20):
+def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False):
     """Run an SPH setup with frames for ParaView, a snapshot PNG and summary.json in ``out``."""
     from jaxsph.io.atomic import atomic_write_text, write_json
     from jaxsph.io.frames import FrameWriter
     from jaxsph.io.plots import plot_particles
     from jaxsph.run import simulate
     from jaxsph.scenes.common import frame_fields
+    import numpy as np
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "config.toml", f"# scene: {scene}\n" + to_toml(cfg))
+    if not resume:
+        atomic_write_text(out / "config.toml", f"# scene: {scene}\n" + to_toml(cfg))
+        write_json(out / "run.json", {"scene": scene, "frames": frames})
     every = max(1, setup.n_steps // max(frames, 1)) if frames else 0
-    writer = FrameWriter(out)
+    writer = FrameWriter(out, append=resume)
     res = simulate(setup.model, setup.params, setup.state0, setup.consts, setup.n_steps, frame_every=every,
                    frame_fields=frame_fields(setup.model.physics), progress=progress,
-                   on_frame=lambda k, fr: writer.write(k, fr[0], fr[1]))
+                   on_frame=lambda k, fr: None if (resume and k == 0) else writer.write(k, fr[0], fr[1]),
+                   checkpoint_path=out / "checkpoint.npz", resume=resume,
+                   segment_steps=None if every else max(1, setup.n_steps // 20))
     writer.close()
+    from jaxsph.io.atomic import atomic_path
+    with atomic_path(out / "final_state.npz") as tmp:
+        np.savez(tmp, **{k: np.asarray(v) for k, v in res.state._asdict().items() if v is not None})
     last = res.frames[-1][1] if res.frames else None
     if last is not None:
         plot_particles(out / "final.png", last["pos"], last["speed"], f"{scene} t = {res.n_steps * float(setup.params.dt):.3g} s",
@@ -211,8 +237,9 @@ def build_parser():
         return sp
 
     r = common(sub.add_parser("run", help="run a scene"))
-    r.add_argument("scene")
+    r.add_argument("scene", nargs="?")
     r.add_argument("--frames", type=int, default=20, help="number of ParaView frames")
+    r.add_argument("--resume", metavar="DIR", help="continue the killed run in DIR from its last checkpoint")
     r.set_defaults(fn=cmd_run)
     s = common(sub.add_parser("sweep", help="one vmapped batch over a parameter"))
     s.add_argument("scene")

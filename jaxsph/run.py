@@ -53,7 +53,7 @@ def _body(model, params, consts, observe, fatal, k_end=None):
     """One step: neighbour update, physics step, flags, observables."""
 
     def advance(carry: Carry):
-        nbrs = carry.nbrs.update(carry.state.pos)
+        nbrs = carry.nbrs.update(lax.stop_gradient(carry.state.pos))
         state = model.step(carry.state, nbrs, params, consts)
         flags, part, cross = model.check(state, params, consts)
         h = carry.health
@@ -135,8 +135,14 @@ class RunResult(NamedTuple):
 def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Callable] = None,
              frame_every: int = 0, frame_fields: Optional[Callable] = None, chunk: int = 50,
              capacity: Optional[int] = None, progress: bool = True, fatal: int = FATAL_DEFAULT,
-             on_frame: Optional[Callable] = None, segment_steps: Optional[int] = None) -> RunResult:
-    """Host driver for one run (see module doc).  ``capacity`` forces the initial neighbour slots per particle."""
+             on_frame: Optional[Callable] = None, segment_steps: Optional[int] = None,
+             checkpoint_path=None, checkpoint_every: int = 1, resume: bool = False) -> RunResult:
+    """Host driver for one run (see module doc).  ``capacity`` forces the initial neighbour slots per particle.
+
+    ``checkpoint_path``: an ``.npz`` written atomically every ``checkpoint_every`` segments (state, flags,
+    neighbour list, observables so far); with ``resume=True`` the run continues from it and ends bit for bit
+    where an uninterrupted run would.
+    """
     fn = nb.make(model.spec)
     nbrs = nb.allocate(fn, state0.pos, model.spec, capacity=capacity)
     seg = frame_every if frame_every else (segment_steps or min(n_steps, 20 * chunk))
@@ -183,9 +189,15 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
         frames.append((0.0, frame_fields(state0, params, consts)))
         if on_frame:
             on_frame(0, frames[-1])
-    bar = _progress(n_steps, dt, progress)
-    wall = 0.0
     done = 0
+    if resume and checkpoint_path is not None:
+        carry, obs_chunks, regrows = load_checkpoint(checkpoint_path, carry, fn, model.spec)
+        done = int(carry.k)
+    bar = _progress(n_steps, dt, progress)
+    if bar and done:
+        bar.update(done)
+    wall = 0.0
+    n_seg = 0
     while done < n_steps:
         k_end = min(n_steps, (done // seg + 1) * seg)
         f = get_compiled(carry)
@@ -209,6 +221,9 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
             frames.append((done * dt, frame_fields(carry.state, params, consts)))
             if on_frame:
                 on_frame(done, frames[-1])
+        n_seg += 1
+        if checkpoint_path is not None and (n_seg % max(1, checkpoint_every) == 0 or done == n_steps):
+            save_checkpoint(checkpoint_path, carry, obs_chunks, regrows)
     if bar:
         bar.close()
     obs_all = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *obs_chunks) if obs_chunks else {}
@@ -265,3 +280,57 @@ def _with_headroom(fn, pos, spec, nbrs, headroom, batched):
     if headroom <= 1.0:
         return nbrs
     return (nb.grow_batch if batched else nb.grow)(fn, pos, spec, nbrs, factor=headroom)
+
+
+def save_checkpoint(path, carry: Carry, obs_chunks, regrows):
+    """Write the host driver's carry (and observables so far) atomically to ``path`` (.npz)."""
+    import io
+    import os
+    data = {}
+    for k, v in carry.state._asdict().items():
+        if v is not None:
+            data[f"state.{k}"] = np.asarray(v)
+    for k, v in carry.health._asdict().items():
+        data[f"health.{k}"] = np.asarray(v)
+    data["k"] = np.asarray(carry.k)
+    data["nbrs.idx"] = np.asarray(carry.nbrs.idx)
+    data["nbrs.reference_position"] = np.asarray(carry.nbrs.reference_position)
+    data["nbrs.error"] = np.asarray(carry.nbrs.error.code)
+    data["nbrs.max_occupancy"] = np.asarray(carry.nbrs.max_occupancy)
+    data["nbrs.cell_list_capacity"] = np.asarray(-1 if carry.nbrs.cell_list_capacity is None
+                                                 else carry.nbrs.cell_list_capacity)
+    data["regrows"] = np.asarray(regrows)
+    if obs_chunks:
+        obs = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *obs_chunks)
+        for k, v in (obs.items() if isinstance(obs, dict) else []):
+            data[f"obs.{k}"] = np.asarray(v)
+    buf = io.BytesIO()
+    np.savez(buf, **data)
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as fh:
+        fh.write(buf.getvalue())
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path, template: Carry, fn, spec):
+    """(carry, observable chunks, regrows) from ``save_checkpoint``; the neighbour list is restored exactly."""
+    import dataclasses
+
+    from jax_md.partition import PartitionError
+    z = np.load(path)
+    st = template.state
+    state = type(st)(**{k: (None if getattr(st, k) is None else jnp.asarray(z[f"state.{k}"], getattr(st, k).dtype))
+                        for k in st._fields})
+    health = Health(*(jnp.asarray(z[f"health.{k}"]) for k in Health._fields))
+    occ = int(z["nbrs.max_occupancy"])
+    cell = int(z["nbrs.cell_list_capacity"])
+    nbrs = nb._rebuild_with(fn, state.pos, template.nbrs, spec, max_occupancy=occ,
+                            cell_capacity=None if cell < 0 else cell)
+    nbrs = dataclasses.replace(nbrs, idx=jnp.asarray(z["nbrs.idx"]),
+                               reference_position=jnp.asarray(z["nbrs.reference_position"], state.pos.dtype),
+                               error=PartitionError(jnp.asarray(z["nbrs.error"])))
+    obs = {k[4:]: z[k] for k in z.files if k.startswith("obs.")}
+    carry = Carry(state, nbrs, health, jnp.asarray(z["k"]), jnp.zeros((), bool))
+    return carry, ([obs] if obs else []), int(z["regrows"])

@@ -130,6 +130,8 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
         E_total_0=e0, E_total_end=float(o["E_total"][-1]), E_dissipated_end=budget["E_dissipated_end"],
         budget_residual=budget["residual_max"],
         E_elastic_end=float(o["E_elastic"][-1]) if "E_elastic" in o else None,
+        E_dissipated_incl_elastic_end=(budget["E_dissipated_end"] + float(observe(s0, p, wf.consts)["E_elastic"])
+                                       - float(o["E_elastic"][-1])) if "E_elastic" in o else None,
         viscous_work="not computed: observe(state, params, consts) has no neighbour list; E_dissipated = "
                      "E_total(0) - E_total(t) lumps viscosity, density diffusion and the elastic energy change",
         wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s,

@@ -11,10 +11,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from jaxsph import neighbors as nbm  # noqa: E402
 from jaxsph.dem import step as ds  # noqa: E402
 from jaxsph.dem import walls as wl  # noqa: E402
 from jaxsph.neighbors import NeighborSpec  # noqa: E402
-from jaxsph import neighbors as nbm  # noqa: E402
 from jaxsph.run import rollout  # noqa: E402
 
 R = 0.005
@@ -146,3 +146,23 @@ def test_history_survives_neighbour_reordering():
     perm = jnp.asarray(rng.permutation(k))
     back = ds._lookup(table, table_j, idx[:, perm])  # a rebuilt list with another slot order
     assert np.allclose(back, h[:, perm])
+
+
+def test_fixed_wall_particle_restitution():
+    """A sphere hitting a fixed (infinite-mass) particle head-on rebounds with the input e; the fixed one stays."""
+    dim, e, v = 2, 0.5, 1.0
+    ph = ds.DEMPhysics(dim=dim, contact_law="hertz", friction=False, gravity=False)
+    spec = NeighborSpec(box=(10 * R,) * dim, cutoff=2 * R, skin=0.5 * R)
+    m = 2500 * 4 / 3 * np.pi * R ** 3
+    es = 1e9 / (2 * (1 - 0.09))
+    tc = ds.cl.hertz_oracle(es, R, m, v)[2]  # R* = R, m* = m against a fixed particle of the same size
+    dt = 0.005 * tc
+    pos = np.array([[5 * R, 3 * R], [5 * R, 5 * R + 2.5 * v * dt]])
+    vel = np.array([[0.0, 0.0], [0.0, -v]])
+    p = ds.DEMParams(dt=dt, g=0.0, density=2500.0, youngs=1e9, poisson=0.3, restitution=e, dt_max=0.05 * tc)
+    p = ds.DEMParams(*(jnp.asarray(x, jnp.float64) for x in p))
+    s0 = ds.initial_state(ph, pos, vel, dtype=jnp.float64, g=0.0)
+    c = ds.Consts(jnp.full((2,), R), jnp.asarray([True, False]))
+    st, _ = run(ds.make_model(ph, spec), p, s0, c, int(2.5 * tc / dt))
+    assert np.allclose(st.pos[0], pos[0]) and np.allclose(st.vel[0], 0.0)
+    assert abs(float(st.vel[1, 1]) / (e * v) - 1) < 0.01

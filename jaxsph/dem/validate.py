@@ -15,7 +15,7 @@ import numpy as np
 
 from jaxsph import neighbors as nb
 from jaxsph.config import override
-from jaxsph.run import rollout, simulate_fixed
+from jaxsph.run import rollout
 
 RESTITUTIONS = (0.2, 0.4, 0.6, 0.8, 0.98)
 
@@ -58,9 +58,13 @@ def _rel(value, ref):
 
 def validate_dem_impact(cfg=None, overrides: dict = None) -> dict:
     """Chung & Ooi impact (the chosen test, default 1): delta_max, F_max, t_c against Hertz with e = 1, and the
-    measured restitution for e in 0.2 ... 0.98, all six runs in one vmapped jit."""
+    measured restitution for e in 0.2 ... 0.98, all six runs in one vmapped jit.
+
+    Without ``cfg`` the run uses dt = t_c/200 and a contact onset half-way through a step (``onset_phase=0.5``):
+    at dt = t_c/50 the measured e = 0.2 depends on where in a step the contact starts (-0.5 % ... -3 %)."""
     from jaxsph.scenes import dem_impact as di
-    cfg = cfg if cfg is not None else di.DemImpactConfig()
+    if cfg is None:  # validation resolution: the onset-phase error of e at t_c/50 is up to 3 % for e = 0.2
+        cfg = override(di.DemImpactConfig(), {"dt_factor": "0.005", "onset_phase": "0.5"})
     if overrides:
         cfg = override(cfg, overrides)
     cfg = override(cfg, {"restitution": "1.0"})
@@ -187,10 +191,10 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
         warnings.simplefilter("ignore")
         fn = nb.make(spec)
         nbrs = nb.allocate(fn, s0.pos, spec)
-        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.3)
+        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.3 if dim == 2 else 2.0)
 
     def run(s, nn):
-        return rollout(model, p, s, c, nn, n_steps)[0::3]
+        return rollout(model, p, s, c, nn, n_steps)[0::3]  # (state, nbrs)
 
     t0 = time.perf_counter()
     f = jax.jit(run).lower(s0, nbrs).compile()

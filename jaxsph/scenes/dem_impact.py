@@ -48,6 +48,8 @@ class DemImpactConfig:
     dt_factor: float = setting(0.02, "-", 0.0, 0.05, "time step dt = dt_factor x contact duration")
     dt: Optional[float] = setting(None, "s", 0.0, None, "forced time step (refused above t_c/20)")
     t_factor: float = setting(3.0, "-", 1.5, 100.0, "simulated time after first contact, in contact durations")
+    onset_phase: float = setting(0.0, "-", 0.0, 1.0, "first contact this fraction of a step after a step boundary",
+                                 lo_open=False)
     dtype: str = setting("float64", choices=("float32", "float64"), doc="floating point precision")
 
 
@@ -84,7 +86,7 @@ def build(cfg: DemImpactConfig) -> Setup:
     if cfg.contact_law == "linear":
         tc = cl.contact_time("linear", es, rs, ms, vrel, k)
     dt, dt_max = choose_dt(tc, cfg.dt_factor, cfg.dt)
-    gap = 3.0 * vrel * dt
+    gap = (3.0 + cfg.onset_phase) * vrel * dt
     side = 8.0 * R
     centre = np.full(dim, 0.5 * side)
     if t["wall"]:

@@ -3,8 +3,8 @@ floor and settles into a pile; the packing fraction of its core and the angle of
 
 Default: 2-D (discs moving in a plane, sphere mass and inertia), 5000 particles, soft glass-like beads
 (E = 1e7 Pa keeps the contact duration long enough for a ~1 s settling run; static overlaps stay ~1 % of R).
-The packing fraction is the solid area (2-D) / volume (3-D) fraction of particle centres in a sample window in
-the pile's core; the angle of repose is atan of the slope of a straight fit to the surface profile (the top of
+The packing fraction is the solid area (2-D) / volume (3-D) fraction of a sample window in the pile's core
+(sampled on a grid of R/8 (2-D) or R/4 (3-D) points); the angle of repose is atan of the slope of a straight fit to the surface profile (the top of
 the highest particle per bin) between 15 % and 85 % of the pile height on its flank.
 """
 
@@ -19,7 +19,15 @@ import numpy as np
 
 from jaxsph.config import ConfigError, setting
 from jaxsph.dem import walls as wl
-from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, choose_dt, contact_duration, initial_state, make_model
+from jaxsph.dem.step import (
+    Consts,
+    DEMParams,
+    DEMPhysics,
+    choose_dt,
+    contact_duration,
+    initial_state,
+    make_model,
+)
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.scenes.common import Setup, check_dtype, n_steps_for
 
@@ -102,6 +110,15 @@ def build(cfg: DemPileConfig) -> Setup:
     return Setup(make_model(ph, spec), p, state, consts, n_steps_for(cfg.t_end, dt), meta)
 
 
+def solid_fraction(pos, radius, points):
+    """Fraction of sample ``points`` covered by a particle (exact sampling of the solid, no edge bias)."""
+    from scipy.spatial import cKDTree
+    k = min(12, len(pos))
+    d, i = cKDTree(pos).query(points, k=k)
+    d, i = d.reshape(len(points), k), i.reshape(len(points), k)
+    return float(np.mean(np.any(d < radius[i], axis=1)))
+
+
 def measure(setup: Setup, pos, radius, vel=None) -> dict:
     """Packing fraction, angle of repose (deg), pile height and run-out (m) of a settled state (numpy)."""
     pos, radius = np.asarray(pos, float), np.asarray(radius, float)
@@ -131,13 +148,14 @@ def measure(setup: Setup, pos, radius, vel=None) -> dict:
     z0 = 3.0 * R
     z1 = max(z0 + 4 * R, 0.5 * prof[(xc >= x0) & (xc <= x1)].min()) if np.any((xc >= x0) & (xc <= x1)) else z0 + 4 * R
     inside = (x >= x0) & (x <= x1) & (z >= z0) & (z <= z1)
-    if dim == 2:
-        frac = float(np.sum(np.pi * radius[inside] ** 2) / ((x1 - x0) * (z1 - z0)))
-    else:
+    if dim == 3:
         d = setup.meta["depth"]
         y = pos[:, 1] - o
         inside &= (y >= 2.0 * R) & (y <= d - 2.0 * R)
-        frac = float(np.sum(4.0 / 3.0 * np.pi * radius[inside] ** 3) / ((x1 - x0) * (z1 - z0) * (d - 4.0 * R)))
+        axes = [np.arange(x0, x1, R / 4), np.arange(2.0 * R, d - 2.0 * R, R / 4), np.arange(z0, z1, R / 4)]
+    else:
+        axes = [np.arange(x0, x1, R / 8), np.arange(z0, z1, R / 8)]
+    frac = solid_fraction(pos - o, radius, np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, dim))
     out = dict(packing_fraction=frac, angle_of_repose_deg=angle, pile_height=float(hmax),
                runout=float((x + radius).max()), sample_window=[float(x0), float(x1), float(z0), float(z1)],
                n_in_sample=int(inside.sum()))

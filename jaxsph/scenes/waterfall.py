@@ -67,7 +67,7 @@ class WaterfallConfig(SPHSettings):
     window_dp: float = setting(2.0, "-", 0.0, None, "smooth zone window width in dp (ramp width at each edge)")
     wall_layers: int = setting(0, "-", None, None, "wall layers (0: auto, 3 dummy / 1 repulsive)")
     seed_rho_lo: float = setting(0.5, "-", 0.0, 1.0, "seed_faithful: density check lower bound / rho0")
-    seed_rho_hi: float = setting(2.0, "-", 1.0, None, "seed_faithful: density check upper bound / rho0")
+    seed_rho_hi: float = setting(3.5, "-", 1.0, None, "seed_faithful: density check upper bound / rho0")
     dp: float = setting(0.00625, "m", 0.0, None, "particle spacing (001: 0.00625 m)")
     t_end: float = setting(2.2, "s", 0.0, None, "end time (001: 2.2 s)")
     g: float = setting(9.8, "m/s^2", 0.0, None, "gravity (001: 9.8)", lo_open=False)

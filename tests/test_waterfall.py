@@ -1,0 +1,78 @@
+"""Waterfall scene, observables and the batched sweep at a coarse spacing (dp = 0.025 m, a few steps)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import observables as ob
+from jaxsph.scenes.waterfall import Waterfall, WaterfallConfig
+from jaxsph.waterfall import run_waterfall, sweep_core, sweep_waterfall
+
+COARSE = {"dp": 0.025, "t_end": 0.01}
+
+
+@pytest.fixture(scope="module")
+def wf():
+    return Waterfall(WaterfallConfig(dp=0.025, t_end=0.01))
+
+
+def test_counts_independent_of_height(wf):
+    n = [Waterfall(WaterfallConfig(dp=0.025, height=h)).layout.n for h in (0.3, 0.45, 0.6)]
+    assert len(set(n)) == 1
+    shapes = {wf.initial_state(h).pos.shape for h in (0.3, 0.45, 0.6)}
+    assert len(shapes) == 1
+    # the ledge top is where the config says, and H is read back from the state
+    assert float(wf.height_of(wf.initial_state(0.42))) == pytest.approx(0.42, abs=1e-6)
+
+
+def test_positions_differentiable_in_height(wf):
+    pos, tan = jax.jvp(lambda h: wf.initial_state(h).pos, (jnp.float32(0.45),), (jnp.float32(1.0),))
+    assert bool(jnp.all(jnp.isfinite(tan)))
+    fluid = np.asarray(wf.consts.is_fluid)
+    t = np.asarray(tan)
+    # the reservoir and the ledge move with H (dy/dH = 1); the pool, floor and right wall do not
+    assert np.count_nonzero(t[fluid, 1]) == wf.layout.n_res_x * wf.layout.n_res_y
+    assert np.all(t[:, 0] == 0.0) and set(np.unique(t[:, 1])) == {0.0, 1.0}
+
+
+def test_zone_energy_hand_computed():
+    pos = jnp.array([[0.5, 0.50], [1.0, 0.46], [1.3, 0.5], [0.7, 0.40], [0.6, 0.52]])
+    vel = jnp.array([[1.0, 0.0], [0.0, -2.0], [3.0, 0.0], [1.0, 1.0], [5.0, 5.0]])
+    fluid = jnp.array([True, True, True, True, False])
+    m, g, rect = 0.039, 9.8, (0.46, 1.2, 0.45, 0.55)
+    want = (0.5 * m * 1.0 + m * g * 0.50) + (0.5 * m * 4.0 + m * g * 0.46)   # particles 0 and 1 only
+    got = ob.zone_energy(pos, vel, fluid, m, g, rect)
+    assert float(got) == pytest.approx(want, rel=1e-6)
+    # smooth window -> hard box as the width -> 0
+    errs = [abs(float(ob.zone_energy(pos, vel, fluid, m, g, rect, width=w)) - want) for w in (0.02, 0.005, 1e-4)]
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-6 * want + 1e-9
+
+
+def test_run_budget_and_outputs(tmp_path):
+    s = run_waterfall(COARSE, tmp_path, progress=False, n_frames=2)
+    assert s["E_mean"] is not None and s["n_particles"] > 0
+    assert s["budget_residual"] < 1e-6 * abs(s["E_total_0"]) + 1e-6
+    # the fluid starts at rest: E_total(0) is the potential energy; little is lost in 0.01 s
+    # (early on, stored compression energy turns into mechanical energy, so E_dissipated alone may be < 0)
+    assert abs(s["E_dissipated_end"]) < 1e-3 * s["E_total_0"]
+    assert s["E_dissipated_incl_elastic_end"] > -1e-4 * s["E_total_0"]
+    for name in ("summary.json", "energy.png", "particles.pvd"):
+        assert (tmp_path / name).exists()
+
+
+def test_sweep_keys_and_batch_equals_single(tmp_path):
+    r = sweep_waterfall([0.4, 0.5], dict(COARSE, t_end=0.006), tmp_path, fd_step=0.01, progress=False)
+    for k in ("heights", "E_mean", "E_mean_smooth", "slope_J_per_m", "dE_dH_autodiff", "dE_dH_fd", "paper",
+              "n_particles", "wall_time_s", "batch_memory_mb"):
+        assert k in r
+    assert r["paper"]["slope_J_per_m"] == 24.4
+    assert np.all(np.isfinite(r["dE_dH_autodiff"])) and np.all(np.isfinite(r["dE_dH_fd"]))
+    # AD vs central FD on a short run (smooth regime): within 5 %
+    for a, f in zip(r["dE_dH_autodiff"], r["dE_dH_fd"]):
+        assert a == pytest.approx(f, rel=0.05, abs=1e-4)
+    # the vmapped batch equals separate runs (float32: tolerance 1e-4 relative)
+    raw1, _, _ = sweep_core([0.4], dict(COARSE, t_end=0.006), fd_step=0.0, autodiff=False)
+    e_batch = np.asarray(r["E_mean_smooth"][0])
+    assert float(raw1["obs"]["E_zone_smooth"].mean()) == pytest.approx(float(e_batch), rel=1e-4, abs=1e-6)
+    assert (tmp_path / "sweep_mean.png").exists() and (tmp_path / "sweep_energy.png").exists()
