@@ -208,8 +208,7 @@ def stability_cases(quick=False):
     lim = limits(h, 10 * v_ref, v_ref, g)["acoustic"]
     for f in (0.5, 1.0, 2.0):
         cases.append((f"forced dt = {f} x acoustic limit", db, dict(coarse, dt=repr(f * lim), t_end="0.1")))
-        cases.append((f"automatic dt, cfl = {min(0.4, 0.4 * f)}", db, dict(coarse, cfl=repr(min(0.4, 0.4 * f)),
-                                                                          t_end="0.1")))
+        cases.append((f"automatic dt, cfl = {0.2 * f}", db, dict(coarse, cfl=repr(0.2 * f), t_end="0.1")))
     cases.append(("seed-faithful c = sqrt(gH), no viscosity", db, dict(coarse, c0=repr(math.sqrt(g * H)),
                                                                        viscosity="none", t_end="0.2")))
     return cases
