@@ -30,7 +30,9 @@ def dummy_wall_values(sums, p, is_fluid):
 def repulsive_pair(dr, normal_j, wall_j, p, h, dp):
     """Acceleration on fluid particle i from wall particle j (dr = x_i - x_j)."""
     y = (dr * normal_j).sum(-1)
-    x = jnp.sqrt(jnp.maximum((dr * dr).sum(-1) - y * y, 0.0))
+    x2 = (dr * dr).sum(-1) - y * y
+    ok = x2 > 1e-12 * dp * dp
+    x = jnp.where(ok, jnp.sqrt(jnp.where(ok, x2, 1.0)), 0.0)  # finite gradient when directly above the wall
     q = jnp.clip(y / (2.0 * dp), 1e-2, 1.0)
     a = p.wall_coef * p.c0**2 / h
     mag = a * (1.0 - q) / jnp.sqrt(q) * jnp.where(x < dp, 0.5 * (1.0 + jnp.cos(jnp.pi * x / dp)), 0.0)
