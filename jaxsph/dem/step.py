@@ -50,6 +50,7 @@ class DEMPhysics(NamedTuple):
     walls: tuple = ()  # tuple of walls.Plane
     gravity: bool = True
     max_contacts: int = 16
+    rolling: bool = False  # rolling resistance (needs friction)
 
 
 class DEMParams(NamedTuple):
@@ -69,6 +70,7 @@ class DEMParams(NamedTuple):
     kt_ratio: float = 2.0 / 7.0  # tangential / normal stiffness
     tangential_damping: float = 0.0  # gamma_t = 2 tangential_damping sqrt(m* k_t)
     dt_max: float = 1.0  # the refused-above time step (flag TIME_STEP when dt > dt_max)
+    rolling_friction: float = 0.0  # rolling resistance torque mu_r R* F_n against the relative rotation
 
 
 class State(NamedTuple):
@@ -152,6 +154,16 @@ def _store(h, idx, contact, cap):
     return hh[:, :cap], hj[:, :cap]
 
 
+def _rolling(w_rel, fn, rstar, mstar, p):
+    """Constant rolling-resistance torque (Ai et al. 2011, model A): -mu_r R* F_n w_rel/|w_rel|, capped so that
+    it cannot reverse the relative rotation within one step (I* |w_rel| / dt, I* = 2/5 m* R*^2)."""
+    s2 = jnp.sum(w_rel * w_rel, -1)
+    ok = s2 > 0.0
+    wn = jnp.sqrt(jnp.where(ok, s2, 1.0))
+    t = jnp.minimum(p.rolling_friction * rstar * fn, 0.4 * mstar * rstar ** 2 * wn / p.dt)
+    return jnp.where(ok[..., None], -(t / wn)[..., None] * w_rel, 0.0)
+
+
 def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
     ph = physics
     law = ph.contact_law
@@ -205,6 +217,9 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             force = force + jnp.sum(ft, axis=1)
             torque = jnp.sum(cross_r(-r_i[..., None] * n, ft), axis=1)
             hist, hist_j = _store(h_new, nbrs.idx, contact, ph.max_contacts)
+            if ph.rolling:
+                _traced("rolling")
+                torque = torque + jnp.sum(_rolling(omega[:, None, :] - w_j, fn, rstar, mstar, p), axis=1)
         if planes:
             _traced("walls")
             dw, nw, _ = wl.wall_geometry(planes, pos, c.radius)  # (N, W), (W, dim)
@@ -226,6 +241,9 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
                                                  p.tangential_damping, mw, p.dt)
                 force = force + jnp.sum(ftw, axis=1)
                 torque = torque + jnp.sum(cross_r(-rw[..., None] * nwb, ftw), axis=1)
+                if ph.rolling:
+                    wi = jnp.broadcast_to(omega[:, None, :], dw.shape + omega.shape[-1:])
+                    torque = torque + jnp.sum(_rolling(wi, fw, rw, mw, p), axis=1)
         if law == "impulse":
             force = jnp.zeros_like(force)
         return force, torque, hist, hist_j, whist

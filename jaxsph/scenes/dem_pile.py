@@ -47,6 +47,8 @@ class DemPileConfig:
     restitution: float = setting(0.5, "-", 0.0, 1.0, "coefficient of restitution (particles and walls)")
     friction: float = setting(0.5, "-", 0.0, 10.0, "particle-particle Coulomb friction", lo_open=False)
     wall_friction: float = setting(0.5, "-", 0.0, 10.0, "particle-wall Coulomb friction", lo_open=False)
+    rolling_friction: float = setting(0.1, "-", 0.0, 10.0, "rolling resistance mu_r (torque mu_r R* F_n)",
+                                      lo_open=False)
     kt_ratio: float = setting(2.0 / 7.0, "-", 0.0, 10.0, "tangential / normal stiffness")
     tangential_damping: float = setting(0.2, "-", 0.0, 10.0, "tangential damping ratio", lo_open=False)
     contact_law: str = setting("hertz", choices=("hertz", "linear"), doc="normal contact law")
@@ -72,7 +74,7 @@ def build(cfg: DemPileConfig) -> Setup:
     nz = int(math.ceil(per_layer / nx))
     width, height = nx * a, nz * a
     margin = 2.0 * R
-    runout = width + 3.0 * height  # generous: the pile never reaches the right wall
+    runout = width + 4.0 * height  # generous: the pile should not reach the right wall
     lx = runout
     rng = np.random.default_rng(cfg.seed)
     if dim == 2:
@@ -94,14 +96,16 @@ def build(cfg: DemPileConfig) -> Setup:
                           cfg.poisson, cfg.density, r_min, v_ref, cfg.stiffness)
     dt, dt_max = choose_dt(tc, cfg.dt_factor, cfg.dt)
     ph = DEMPhysics(dim=dim, contact_law=cfg.contact_law, friction=cfg.friction > 0 or cfg.wall_friction > 0,
-                    damping=cfg.damping, walls=planes, gravity=True, max_contacts=10 if dim == 2 else 16)
+                    damping=cfg.damping, walls=planes, gravity=True, max_contacts=10 if dim == 2 else 16,
+                    rolling=cfg.rolling_friction > 0 and (cfg.friction > 0 or cfg.wall_friction > 0))
     spec = NeighborSpec(box=box, cutoff=2.0 * R, skin=0.5 * R)
     dtype = jnp.dtype(cfg.dtype)
     p = DEMParams(dt=dt, g=cfg.g, density=cfg.density, youngs=cfg.youngs_modulus, poisson=cfg.poisson,
                   wall_youngs=cfg.wall_factor * cfg.youngs_modulus, wall_poisson=cfg.poisson,
                   restitution=cfg.restitution, wall_restitution=cfg.restitution, friction=cfg.friction,
                   wall_friction=cfg.wall_friction, stiffness=cfg.stiffness, kt_ratio=cfg.kt_ratio,
-                  tangential_damping=cfg.tangential_damping, dt_max=dt_max)
+                  tangential_damping=cfg.tangential_damping, dt_max=dt_max,
+                  rolling_friction=cfg.rolling_friction)
     p = DEMParams(*(jnp.asarray(x, dtype) for x in p))
     state = initial_state(ph, pos, np.zeros_like(pos), dtype=dtype, g=cfg.g)
     consts = Consts(jnp.asarray(radius, dtype), jnp.zeros(n, bool))

@@ -70,20 +70,20 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
             rho = state.rho
         prs = eos.pressure(ph.eos, rho, p)
         vel = state.vel
-        vel_visc = vel
+        rho_j, p_j, v_j = gather_j((rho, prs, vel), pairs)
+        vv_j = v_j
         if ph.wall == "dummy":
             _traced("dummy_wall")
-            rho_j, p_j, v_j = gather_j((rho, prs, vel), pairs)
             sums = (_nsum(a, pairs.mask) for a in walls.extrapolation_pair(
                 pairs.dr, w, p_j, rho_j, v_j, fluid_j))
             pw, vw = walls.dummy_wall_values(tuple(sums), p, fluid)
             prs = jnp.where(fluid, prs, pw)
             rho = jnp.where(fluid, rho, eos.density(ph.eos, pw, p))
+            rho_j, p_j = gather_j((rho, prs), pairs)  # walls now carry their extrapolated values
             if ph.no_slip:
-                vel_visc = jnp.where(fluid[:, None], vel, vw)
+                vv_j = gather_j(jnp.where(fluid[:, None], vel, vw), pairs)
 
         rho_i, p_i = rho[:, None], prs[:, None]
-        rho_j, p_j, v_j, vv_j = gather_j((rho, prs, vel, vel_visc), pairs)
         v_i = vel[:, None]
         acc = _nsum(momentum.pressure_pair(grad_w, p_i, p_j, rho_i, rho_j, mass), sph_mask)
         if ph.viscosity == "artificial":
@@ -103,13 +103,12 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         if ph.body:
             acc = acc.at[:, 0].add(p.body)
         acc = jnp.where(fluid[:, None], acc, 0.0)
-        return acc, prs, rho, (pairs, grad_w, w, fluid_j, sph_mask)
+        return acc, prs, rho, (pairs, grad_w, w, fluid_j, sph_mask, rho_j)
 
-    def density_rate(rho, vel, p, fluid, ctx):
-        """Continuity (+ diffusion) with the given velocities, on the pairs of ``forces``."""
-        pairs, grad_w, _, fluid_j, sph_mask = ctx
+    def density_rate(rho, vel, v_j, p, fluid, ctx):
+        """Continuity (+ diffusion) with the given velocities (v_j: gathered), on the pairs of ``forces``."""
+        pairs, grad_w, _, fluid_j, sph_mask, rho_j = ctx
         mass = p.rho0 * dp**dim
-        v_j, rho_j = gather_j((vel, rho), pairs)
         drho = _nsum(density.continuity_pair(grad_w, vel[:, None], v_j, mass), sph_mask)
         if ph.density_diffusion:
             _traced("density_diffusion")
@@ -120,7 +119,8 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
     def rates(state: State, nbrs, p, consts: Consts):
         """(a, drho/dt, P, rho) at the state's positions and velocities (diagnostics and tests)."""
         acc, prs, rho, ctx = forces(state, nbrs, p, consts)
-        drho = density_rate(rho, state.vel, p, consts.is_fluid, ctx) if ph.density == "continuity" \
+        drho = density_rate(rho, state.vel, gather_j(state.vel, ctx[0]), p, consts.is_fluid, ctx) \
+            if ph.density == "continuity" \
             else jnp.zeros_like(rho)
         return acc, drho, prs, rho
 
@@ -129,19 +129,19 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         acoustic oscillation rho <-> v is integrated symplectically (forward Euler in both is unstable)."""
         fluid = consts.is_fluid
         acc, _, rho_now, ctx = forces(state, nbrs, p, consts)
-        pairs, _, w, fluid_j, _ = ctx
+        pairs, _, w, fluid_j, _, rho_j = ctx
         vel = jnp.where(fluid[:, None], state.vel + p.dt * acc, state.vel)
+        v_j = gather_j(vel, pairs)
         drift = vel
         if ph.xsph:
             _traced("xsph")
             mass = p.rho0 * dp**dim
-            rho_j, v_j = gather_j((rho_now, vel), pairs)
             drift = vel + _nsum(xsph.xsph_pair(w, vel[:, None], v_j, rho_now[:, None], rho_j, mass, p.eps_xsph),
                                 pairs.mask & fluid_j)
         pos = jnp.where(fluid[:, None], shift(state.pos, p.dt * drift), state.pos)
         if ph.density == "summation":
             return State(pos, vel, None)
-        rho = state.rho + p.dt * density_rate(rho_now, vel, p, fluid, ctx)
+        rho = state.rho + p.dt * density_rate(rho_now, vel, v_j, p, fluid, ctx)
         return State(pos, vel, rho)
 
     box = jnp.asarray(spec.box)
