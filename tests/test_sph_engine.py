@@ -19,16 +19,16 @@ from jaxsph.sph.state import Consts, State
 
 
 def periodic_box(n=16, dp=0.01, **physics):
-    """Fluid filling a periodic square, perturbed velocities, no walls and no gravity."""
+    """Fluid filling a periodic square (cube for dim=3), perturbed velocities, no walls and no gravity."""
     kw = dict(dim=2, dp=dp, wall=None, gravity=False, viscosity=None, xsph=False, density_diffusion=False)
     kw.update(physics)
     ph = Physics(**kw)
-    pos = geometry.lattice([0, 0], [n * dp, n * dp], dp)
+    pos = geometry.lattice([0] * ph.dim, [n * dp] * ph.dim, dp)
     rng = np.random.default_rng(1)
     pos = pos + rng.uniform(-0.05, 0.05, pos.shape) * dp
     vel = rng.normal(0, 0.05, pos.shape)
     vel -= vel.mean(0)
-    spec = NeighborSpec(box=(n * dp, n * dp), cutoff=ph.cutoff, skin=0.3 * dp, periodic=True)
+    spec = NeighborSpec(box=(n * dp,) * ph.dim, cutoff=ph.cutoff, skin=0.3 * dp, periodic=True)
     model = sph_step.make_model(ph, spec)
     rho = np.full(len(pos), 1000.0) * (1 + rng.normal(0, 1e-3, len(pos)))
     state = State(jnp.asarray(pos, jnp.float32), jnp.asarray(vel, jnp.float32),
@@ -42,9 +42,10 @@ def _momentum(state):
 
 
 @pytest.mark.parametrize("physics", [dict(), dict(viscosity="artificial", xsph=True, density_diffusion=True),
-                                     dict(density="summation", kernel="wendland_c2")])
+                                     dict(density="summation", kernel="wendland_c2"),
+                                     dict(dim=3, viscosity="artificial", density_diffusion=True)])
 def test_momentum_conserved_without_walls(physics):
-    model, p, s0, c = periodic_box(**physics)
+    model, p, s0, c = periodic_box(n=10 if physics.get("dim") == 3 else 16, **physics)
     res = simulate(model, p, s0, c, 300, progress=False)
     scale = np.abs(np.asarray(s0.vel)).sum()
     drift = np.abs(_momentum(res.state) - _momentum(s0)).max() / scale

@@ -161,7 +161,7 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
 
 
 def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_steps: int = 200,
-              dtype: str = "float32", contact_law: str = "hertz") -> dict:
+              dtype: str = "float32", contact_law: str = "hertz", skin: float = 0.4) -> dict:
     """Particle-steps per second of the DEM step (jitted scan of ``n_steps``) on a periodic random packing at
     solid fraction ~0.45 with random velocities (contacts everywhere), no gravity."""
     from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, contact_duration, initial_state, make_model
@@ -177,7 +177,7 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
     radius = R * rng.uniform(0.85, 1.0, n_particles)
     ph = DEMPhysics(dim=dim, contact_law=contact_law, friction=friction, gravity=False,
                     max_contacts=16 if dim == 3 else 8)
-    spec = NeighborSpec(box=(box,) * dim, cutoff=2.0 * R, skin=0.4 * R, periodic=True)
+    spec = NeighborSpec(box=(box,) * dim, cutoff=2.0 * R, skin=skin * R, periodic=True)
     tc = contact_duration(contact_law, 1e7, 0.3, 1e10, 0.3, 2500.0, 0.85 * R, 2.0, 100.0, walls=False)
     dt = 0.02 * tc
     p = DEMParams(dt=dt, g=0.0, density=2500.0, youngs=1e7, poisson=0.3, restitution=0.7, friction=0.5,
@@ -191,7 +191,7 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
         warnings.simplefilter("ignore")
         fn = nb.make(spec)
         nbrs = nb.allocate(fn, s0.pos, spec)
-        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.3 if dim == 2 else 2.0)
+        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.3 if dim == 2 else 2.0 * (1.0 + skin) ** 3 / 1.4 ** 3)
 
     def run(s, nn):
         return rollout(model, p, s, c, nn, n_steps)[0::3]  # (state, nbrs)
