@@ -191,7 +191,7 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
         warnings.simplefilter("ignore")
         fn = nb.make(spec)
         nbrs = nb.allocate(fn, s0.pos, spec)
-        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.3 if dim == 2 else 2.0 * (1.0 + skin) ** 3 / 1.4 ** 3)
+        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.3 if dim == 2 else 2.0)
 
     def run(s, nn):
         return rollout(model, p, s, c, nn, n_steps)[0::3]  # (state, nbrs)

@@ -161,9 +161,9 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
             bad[Flag.WALL_CROSSING] = fluid & outside(state.pos)
         vmax = jnp.max(jnp.where(fluid, jnp.linalg.norm(state.vel, axis=-1), 0.0))
         cmax = jnp.max(jnp.where(fluid, eos.sound_speed(ph.eos, rho, p), 0.0))
-        # run-time CFL on the actual sound and flow speeds; looser than the set-up limit (0.4 h/(c0 + v_ref)),
-        # which uses a reference speed, so that a step chosen at the set-up limit is not flagged by a gust
-        dt_lim = 0.5 * h / (cmax + vmax)
+        # run-time CFL on the actual sound and flow speeds (Tait: c grows as (rho/rho0)^3 at impacts); the
+        # set-up limit is 0.4 h/(c0 + v_ref), this flag fires past CFL 1, where the explicit step goes unstable
+        dt_lim = h / (cmax + vmax)
         if ph.viscosity == "laminar":
             dt_lim = jnp.minimum(dt_lim, 0.25 * h * h / p.nu)
         bad[Flag.TIME_STEP] = jnp.zeros(fluid.shape, bool).at[0].set(p.dt > dt_lim)
