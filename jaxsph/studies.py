@@ -236,7 +236,8 @@ def _waterfall_rows(quick, log):
         import jaxsph.scenes.waterfall  # noqa: F401
     except ImportError:
         return []
-    sets = {"height": "0.9", "dp": "0.05" if quick else "0.025", "t_end": "0.3" if quick else "1.0"}
+    sets = {"height": "0.9", "height_max": "1.0", "dp": "0.05" if quick else "0.025",
+            "t_end": "0.3" if quick else "1.0"}
     try:
         row = _run_case("waterfall H = 0.9 m", "waterfall", sets)
     except Exception as e:  # pragma: no cover
