@@ -29,6 +29,67 @@ def bench_sph_dam_break(n_target=10_000, steps=400, dtype="float32", overrides=N
                 neighbour_capacity=res.capacity, dtype=dtype, peak_rss_mb=peak_rss_mb())
 
 
+def _dam_break(n_target, dtype="float32"):
+    from jaxsph.scenes import dam_break
+    a = 0.05715
+    cols = int((n_target / 2.3) ** 0.5)
+    return dam_break.build(override(dam_break.DamBreakConfig(dp=a / cols, dtype=dtype), {}))
+
+
+def bench_vmap(n_target=10_000, batches=(1, 4, 16), steps=100):
+    """Time per member of one vmapped batch of sound speeds (ONE jit), against the single run."""
+    import jax.numpy as jnp
+
+    from jaxsph import neighbors as nb
+    from jaxsph.run import rollout
+    s = _dam_break(n_target)
+    fn = nb.make(s.model.spec)
+    nbrs = nb.grow(fn, s.state0.pos, s.model.spec, nb.allocate(fn, s.state0.pos, s.model.spec), factor=1.3)
+    rows = []
+    for b in batches:
+        c0s = float(s.params.c0) * jnp.linspace(1.0, 1.2, b).astype(s.state0.pos.dtype)
+
+        def run(c0):
+            return rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps)[0].pos
+
+        f = jax.jit(jax.vmap(run))
+        t0 = time.perf_counter()
+        f = f.lower(c0s).compile()
+        ct = time.perf_counter() - t0
+        f(c0s).block_until_ready()
+        t0 = time.perf_counter()
+        f(c0s).block_until_ready()
+        wall = time.perf_counter() - t0
+        rows.append(dict(batch=b, n_particles=int(s.state0.pos.shape[0]), n_steps=steps, wall_time_s=wall,
+                         time_per_member_s=wall / b, compile_time_s=ct, peak_rss_mb=peak_rss_mb()))
+    return rows
+
+
+def bench_grad(n_target=2_500, steps=500, checkpoint="step"):
+    """Time of jax.value_and_grad (w.r.t. c0) of a whole run over the forward time."""
+    from jaxsph import neighbors as nb
+    from jaxsph.run import rollout
+    s = _dam_break(n_target)
+    fn = nb.make(s.model.spec)
+    nbrs = nb.grow(fn, s.state0.pos, s.model.spec, nb.allocate(fn, s.state0.pos, s.model.spec), factor=1.3)
+
+    def loss(c0):
+        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps, checkpoint=checkpoint)[0]
+        return (st.pos[:, 0] ** 2).mean()
+
+    fwd = jax.jit(loss)
+    vg = jax.jit(jax.value_and_grad(loss))
+    c0 = s.params.c0
+    out = {}
+    for name, f in (("forward", fwd), ("grad", vg)):
+        jax.block_until_ready(f(c0))
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(c0))
+        out[name] = time.perf_counter() - t0
+    return dict(n_particles=int(s.state0.pos.shape[0]), n_steps=steps, checkpoint=checkpoint,
+                forward_s=out["forward"], grad_s=out["grad"], grad_over_forward=out["grad"] / out["forward"])
+
+
 def bench(overrides=None, quick=False):
     t0 = time.perf_counter()
     out = {"device": str(jax.devices()[0]), "sph_2d": []}
@@ -39,10 +100,13 @@ def bench(overrides=None, quick=False):
     out["particle_steps_per_s"] = main["particle_steps_per_s"]
     out["compile_time_s"] = main["compile_time_s"]
     out["peak_rss_mb"] = peak_rss_mb()
-    try:
-        from jaxsph.dem.validate import bench_dem
-        out["dem_2d"] = [bench_dem(10_000, friction=False), bench_dem(10_000, friction=True)]
-    except ImportError:
-        pass
+    out["vmap"] = bench_vmap(10_000, (1, 4) if quick else (1, 4, 16), steps=50 if quick else 100)
+    g = bench_grad(2_500, 100 if quick else 500)
+    out["grad"] = g
+    out["grad_over_forward"] = g["grad_over_forward"]
+    from jaxsph.dem.validate import bench_dem
+    out["dem_2d"] = [bench_dem(10_000, friction=False, dim=2), bench_dem(10_000, friction=True, dim=2)]
+    if not quick:
+        out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3)]
     out["wall_time_s"] = time.perf_counter() - t0
     return out

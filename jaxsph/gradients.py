@@ -27,7 +27,6 @@ study ``studies/calibrate_eos.py memory`` writes the table ``studies/results/gra
 
 from __future__ import annotations
 
-import math
 from typing import Callable, Optional
 
 import jax

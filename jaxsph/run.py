@@ -25,7 +25,7 @@ from jax import lax
 from jaxsph import neighbors as nb
 from jaxsph.flags import Flag, SimulationError
 
-FATAL_DEFAULT = int(Flag.NAN | Flag.DENSITY | Flag.TIME_STEP | Flag.LEFT_BOX | Flag.WALL_CROSSING)
+FATAL_DEFAULT = int(Flag.NAN | Flag.DENSITY | Flag.TIME_STEP | Flag.LEFT_BOX | Flag.WALL_CROSSING | Flag.PENETRATION)
 
 
 class Health(NamedTuple):

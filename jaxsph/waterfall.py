@@ -31,9 +31,8 @@ from jaxsph.config import override, to_dict
 from jaxsph.flags import Flag, SimulationError, describe
 from jaxsph.io import FrameWriter, plot_particles, plot_series, plot_xy, write_json
 from jaxsph.observables import energy_budget
-from jaxsph.run import FATAL_DEFAULT, rollout, simulate
+from jaxsph.run import FATAL_DEFAULT, simulate
 from jaxsph.scenes.waterfall import PAPER, Waterfall, WaterfallConfig
-from jaxsph.sph.state import State
 
 SERIES_POINTS = 400  # series in the JSON are subsampled to about this many points
 

@@ -1,6 +1,5 @@
 """Every notebook runs top to bottom at a small size and ends in a plot."""
 
-import os
 from pathlib import Path
 
 import nbformat

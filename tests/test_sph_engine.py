@@ -1,6 +1,5 @@
 """Engine invariants and consistency: momentum, jit = eager, vmap = loop, overflow recovery, traced terms."""
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp

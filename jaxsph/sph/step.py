@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple, Optional
 
-import jax
 import jax.numpy as jnp
 from jax_md import space
 
