@@ -214,7 +214,7 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
         raise_on(carry.health, dt, fatal)
         if bool(carry.overflow):
             regrows += 1
-            grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs)
+            grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs, factor=1.5)
             carry = carry._replace(nbrs=grown, overflow=jnp.zeros((), bool))
             continue
         if frame_every and frame_fields is not None and (done % seg == 0 or done == n_steps):

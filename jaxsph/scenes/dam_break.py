@@ -48,8 +48,8 @@ def build(cfg: DamBreakConfig) -> Setup:
     is_fluid = np.arange(len(pos)) < len(fluid)
     rho = np.asarray(hydrostatic_density(ph, p, np.where(is_fluid, H - (pos[:, 1] - margin), 0.0)))
     spec = NeighborSpec(box=box, cutoff=ph.cutoff, skin=0.3 * cfg.dp)
-    # a fluid particle is inside a wall once past the first wall layer's centre line
-    lo, hi = origin - 0.5 * cfg.dp, origin + np.array([L + 0.5 * cfg.dp, np.inf])
+    # a fluid particle has crossed a wall once it is beyond the first wall layer (one spacing past the surface)
+    lo, hi = origin - cfg.dp, origin + np.array([L + cfg.dp, np.inf])
 
     def outside(x):
         return (x[:, 0] < lo[0]) | (x[:, 1] < lo[1]) | (x[:, 0] > hi[0])

@@ -47,9 +47,9 @@ def build(cfg: HydrostaticConfig) -> Setup:
     rho = np.asarray(hydrostatic_density(ph, p, np.where(is_fluid, cfg.depth - (pos[:, 1] - margin), 0.0)))
     spec = NeighborSpec(box=box, cutoff=ph.cutoff, skin=0.3 * cfg.dp)
 
-    # a fluid particle is inside a wall once past the first wall layer's centre line
-    lo = origin - 0.5 * cfg.dp
-    hi = origin + np.array([cfg.width + 0.5 * cfg.dp, np.inf])
+    # a fluid particle has crossed a wall once it is beyond the first wall layer (one spacing past the surface)
+    lo = origin - cfg.dp
+    hi = origin + np.array([cfg.width + cfg.dp, np.inf])
 
     def outside(x):
         return jnp.any(x < jnp.asarray(lo, x.dtype), -1) | (x[:, 0] > hi[0])

@@ -223,15 +223,14 @@ class Waterfall:
         self.n_steps = int(math.ceil(cfg.t_end / float(params_for(cfg, self.physics).dt) - 1e-9))
 
     def make_outside(self, H):
-        """Fluid inside a wall: past the first wall layer's centre line (floor, back, right wall, ledge)."""
+        """Fluid inside a wall: more than one spacing past its surface, i.e. beyond the first wall layer."""
         lay, dp = self.layout, self.cfg.dp
         ox, oy = lay.origin
         x_e, L = lay.x_edge, lay.tank_length
 
         def outside(x):
             px, py = x[:, 0] - ox, x[:, 1] - oy
-            return (py < -0.5 * dp) | (px > L + 0.5 * dp) | (px < -0.5 * dp) | \
-                ((px < x_e - 0.5 * dp) & (py < H - 0.5 * dp))
+            return (py < -dp) | (px > L + dp) | (px < -dp) | ((px < x_e - dp) & (py < H - dp))
         return outside
 
     def params(self, H=None) -> SPHParams:
