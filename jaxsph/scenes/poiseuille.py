@@ -59,7 +59,7 @@ def build(cfg: PoiseuilleConfig) -> Setup:
     box = (lx, L + 2 * margin)
     is_fluid = np.arange(len(pos)) < len(fluid)
     spec = NeighborSpec(box=box, cutoff=ph.cutoff, skin=0.3 * cfg.dp, periodic=True)
-    y_lo, y_hi = margin - 0.5 * cfg.dp, margin + L + cfg.dp
+    y_lo, y_hi = margin - cfg.dp, margin + L + cfg.dp
 
     def outside(x):
         return (x[:, 1] < y_lo) | (x[:, 1] > y_hi)
