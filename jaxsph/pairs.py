@@ -26,7 +26,7 @@ def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array) -> Pa
     """Pair geometry of a Dense neighbour list ``idx`` (N, K) at positions ``pos`` (N, dim)."""
     n = pos.shape[0]
     pos_j = pos[jnp.minimum(idx, n - 1)]
-    dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos, pos_j)
+    dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos, pos_j).astype(pos.dtype)  # box may be f64
     r2 = jnp.sum(dr * dr, axis=-1)
     mask = (idx < n) & (r2 > 0.0)
     r = jnp.sqrt(jnp.where(mask, r2, 1.0))

@@ -64,7 +64,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
 
         if ph.density == "summation":
             _traced("summation_density")
-            rho = mass * (_nsum(w, sph_mask) + kern.w(jnp.zeros(()), h, dim))
+            rho = mass * (_nsum(w, sph_mask) + kern.w(jnp.zeros((), w.dtype), h, dim))
         else:
             rho = state.rho
         prs = eos.pressure(ph.eos, rho, p)
@@ -137,11 +137,12 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
             mass = p.rho0 * dp**dim
             drift = vel + _nsum(xsph.xsph_pair(w, vel[:, None], v_j, rho_now[:, None], rho_j, mass, p.eps_xsph),
                                 pairs.mask & fluid_j)
-        pos = jnp.where(fluid[:, None], shift(state.pos, p.dt * drift), state.pos)
+        pos = jnp.where(fluid[:, None], shift(state.pos, p.dt * drift).astype(state.pos.dtype), state.pos)
+        vel = vel.astype(state.vel.dtype)  # keep the carried dtypes when jax_enable_x64 is on
         if ph.density == "summation":
             return State(pos, vel, None)
         rho = state.rho + p.dt * density_rate(rho_now, vel, v_j, p, fluid, ctx)
-        return State(pos, vel, rho)
+        return State(pos, vel, rho.astype(state.rho.dtype))
 
     box = jnp.asarray(spec.box)
 
