@@ -47,9 +47,10 @@ def validate_hydrostatic(overrides=None, progress=False):
     rho = np.asarray(res.state.rho)[f]
     prs = np.asarray(eos.pressure(s.model.physics.eos, rho, s.params))
     y = np.asarray(res.state.pos)[f, 1] - s.meta["origin"][1]
-    scale = cfg.rho0 * cfg.g * cfg.depth
-    below = y < cfg.depth - 2 * cfg.dp
-    err = float(np.max(np.abs(prs[below] - cfg.rho0 * cfg.g * (cfg.depth - y[below]))) / scale)
+    H = s.meta["depth"]  # the lattice's free surface (depth rounded down to whole rows)
+    scale = cfg.rho0 * cfg.g * H
+    below = y < H - 2 * cfg.dp
+    err = float(np.max(np.abs(prs[below] - cfg.rho0 * cfg.g * (H - y[below]))) / scale)
     vmax = float(np.max(np.linalg.norm(np.asarray(res.state.vel)[f], axis=1)))
     vlim = 0.01 * math.sqrt(cfg.g * cfg.depth)
     out = _result("hydrostatic", "max |P - rho0 g (H - y)| / (rho0 g H) below the top two rows", err, 0.02, s, res,

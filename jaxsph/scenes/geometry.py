@@ -8,7 +8,7 @@ import numpy as np
 def lattice(lo, hi, dp):
     """Centres of the cells of size dp filling the box [lo, hi) (any dimension)."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    n = np.maximum(np.round((hi - lo) / dp).astype(int), 0)
+    n = np.maximum(np.floor((hi - lo) / dp + 1e-6).astype(int), 0)  # never past hi (walls sit there)
     axes = [lo[d] + dp * (0.5 + np.arange(n[d])) for d in range(len(lo))]
     grid = np.meshgrid(*axes, indexing="ij")
     return np.stack([g.ravel() for g in grid], -1)

@@ -36,6 +36,7 @@ def build(cfg: HydrostaticConfig) -> Setup:
     v_ref = math.sqrt(2 * cfg.g * cfg.depth)
     p = params_from(cfg, ph, v_ref)
     fluid = geometry.lattice([0.0, 0.0], [cfg.width, cfg.depth], cfg.dp)
+    depth = float(fluid[:, 1].max() + 0.5 * cfg.dp) if len(fluid) else cfg.depth  # the lattice's free surface
     fluid_count_error(len(fluid), "tank")
     wall, normal = geometry.box_walls([0.0, 0.0], [cfg.width, cfg.depth + 2 * ph.cutoff], cfg.dp, layers)
     pos = np.concatenate([fluid, wall])
@@ -44,7 +45,7 @@ def build(cfg: HydrostaticConfig) -> Setup:
     pos = pos + origin
     box = (cfg.width + 2 * margin, cfg.depth + 2 * margin + 2 * ph.cutoff)
     is_fluid = np.arange(len(pos)) < len(fluid)
-    rho = np.asarray(hydrostatic_density(ph, p, np.where(is_fluid, cfg.depth - (pos[:, 1] - margin), 0.0)))
+    rho = np.asarray(hydrostatic_density(ph, p, np.where(is_fluid, depth - (pos[:, 1] - margin), 0.0)))
     spec = NeighborSpec(box=box, cutoff=ph.cutoff, skin=0.3 * cfg.dp)
 
     # a fluid particle has crossed a wall once it is beyond the first wall layer (one spacing past the surface)
@@ -60,7 +61,7 @@ def build(cfg: HydrostaticConfig) -> Setup:
     state, consts, p = cast_state(state, consts, p, cfg.dtype)
     n = n_steps_for(cfg.t_end, float(p.dt))
     return Setup(model, p, state, consts, n, dict(origin=origin, n_fluid=int(is_fluid.sum()),
-                                                  n_wall=int((~is_fluid).sum()), v_ref=v_ref))
+                                                  n_wall=int((~is_fluid).sum()), v_ref=v_ref, depth=depth))
 
 
 def normal_all(is_fluid, wall_normals):
