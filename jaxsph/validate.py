@@ -95,7 +95,7 @@ def validate_poiseuille(overrides=None, progress=False):
     y = np.asarray(res.state.pos)[f, 1] - s.meta["y0"]
     u = np.asarray(res.state.vel)[f, 0]
     t = res.n_steps * float(s.params.dt)
-    exact = poiseuille.series(y, t, cfg.channel, cfg.force, cfg.nu)
+    exact = poiseuille.series(y, t, s.meta["L"], cfg.force, cfg.nu)
     err = float(np.max(np.abs(u - exact)) / s.meta["u_max"])
     return _result("poiseuille", "max |u - u_series| / u_max at t_end", err, 0.02, s, res, u_max=s.meta["u_max"],
                    t_end=t)

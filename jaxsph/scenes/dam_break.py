@@ -32,7 +32,9 @@ class DamBreakConfig(SPHSettings):
 def build(cfg: DamBreakConfig) -> Setup:
     check_dtype(cfg)
     ph = physics_from(cfg)
-    a, H = cfg.width, cfg.width * cfg.height_ratio
+    # the column is snapped to whole particle rows and columns (a and H as placed)
+    a = math.floor(cfg.width / cfg.dp + 1e-6) * cfg.dp
+    H = math.floor(cfg.width * cfg.height_ratio / cfg.dp + 1e-6) * cfg.dp
     L = cfg.tank_length * a
     layers = int(math.ceil(ph.cutoff / cfg.dp))
     v_ref = math.sqrt(2 * cfg.g * H)

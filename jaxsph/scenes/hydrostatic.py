@@ -35,10 +35,12 @@ def build(cfg: HydrostaticConfig) -> Setup:
     layers = int(math.ceil(ph.cutoff / cfg.dp))
     v_ref = math.sqrt(2 * cfg.g * cfg.depth)
     p = params_from(cfg, ph, v_ref)
-    fluid = geometry.lattice([0.0, 0.0], [cfg.width, cfg.depth], cfg.dp)
-    depth = float(fluid[:, 1].max() + 0.5 * cfg.dp) if len(fluid) else cfg.depth  # the lattice's free surface
+    # the tank is snapped to whole particle rows and columns, so walls touch the fluid lattice
+    width = math.floor(cfg.width / cfg.dp + 1e-6) * cfg.dp
+    depth = math.floor(cfg.depth / cfg.dp + 1e-6) * cfg.dp
+    fluid = geometry.lattice([0.0, 0.0], [width, depth], cfg.dp)
     fluid_count_error(len(fluid), "tank")
-    wall, normal = geometry.box_walls([0.0, 0.0], [cfg.width, cfg.depth + 2 * ph.cutoff], cfg.dp, layers)
+    wall, normal = geometry.box_walls([0.0, 0.0], [width, depth + 2 * ph.cutoff], cfg.dp, layers)
     pos = np.concatenate([fluid, wall])
     margin = layers * cfg.dp + ph.cutoff
     origin = np.array([margin, margin])
@@ -50,7 +52,7 @@ def build(cfg: HydrostaticConfig) -> Setup:
 
     # a fluid particle has crossed a wall once it is beyond the first wall layer (one spacing past the surface)
     lo = origin - cfg.dp
-    hi = origin + np.array([cfg.width + cfg.dp, np.inf])
+    hi = origin + np.array([width + cfg.dp, np.inf])
 
     def outside(x):
         return jnp.any(x < jnp.asarray(lo, x.dtype), -1) | (x[:, 0] > hi[0])

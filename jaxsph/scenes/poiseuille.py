@@ -46,7 +46,7 @@ def series(y, t, L, F, nu, terms=50):
 def build(cfg: PoiseuilleConfig) -> Setup:
     check_dtype(cfg)
     ph = physics_from(cfg, gravity=False, body=True, no_slip=True, wall="dummy")
-    L = cfg.channel
+    L = math.floor(cfg.channel / cfg.dp + 1e-6) * cfg.dp  # snapped to whole rows so the walls touch the lattice
     u_max = cfg.force * L**2 / (8 * cfg.nu)
     p = params_from(cfg, ph, u_max, body=cfg.force)
     layers = int(math.ceil(ph.cutoff / cfg.dp))
