@@ -1,0 +1,21 @@
+"""Long runs, on request only: ``python -m pytest -m slow``."""
+
+import math
+
+import pytest
+
+
+@pytest.mark.slow
+def test_paper_resolution_waterfall_main_job(tmp_path):
+    from jaxsph.waterfall import run_waterfall
+    s = run_waterfall({}, tmp_path, progress=True)
+    assert "failed" not in s or not s["failed"], s.get("failed")
+    assert math.isfinite(s["E_mean"]) and s["max_wall_crossings"] == 0
+    assert s["n_fluid"] == 10208 and s["n_steps"] > 50_000
+
+
+@pytest.mark.slow
+def test_fine_dam_break_front():
+    from jaxsph.validate import validate_dam_break
+    r = validate_dam_break({"dp": str(0.05715 / 50)})
+    assert r["error"] < 0.10, r
