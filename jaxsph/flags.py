@@ -26,6 +26,18 @@ DESCRIPTION = {
 }
 
 
+def combine(bad: dict):
+    """(int32 bitmask, first offending particle or -1) from {Flag: (N,) bool} masks; traceable."""
+    import jax.numpy as jnp
+    flags = jnp.zeros((), jnp.int32)
+    first = jnp.full((), -1, jnp.int32)
+    for flag, b in bad.items():
+        anyb = jnp.any(b)
+        flags = flags | jnp.where(anyb, jnp.int32(flag), 0)
+        first = jnp.where((first < 0) & anyb, jnp.argmax(b).astype(jnp.int32), first)
+    return flags, first
+
+
 def describe(flags: int) -> str:
     return "; ".join(DESCRIPTION[f] for f in Flag if flags & f) or "none"
 

@@ -30,7 +30,7 @@ from jax_md import space
 from jaxsph.config import ConfigError
 from jaxsph.dem import contact as cl
 from jaxsph.dem import walls as wl
-from jaxsph.flags import Flag
+from jaxsph.flags import Flag, combine
 from jaxsph.neighbors import NeighborSpec, displacement_fn
 from jaxsph.pairs import gather_j, neighbor_pairs
 
@@ -296,12 +296,7 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             _, _, dist = wl.wall_geometry(planes, s.pos, c.radius)
             bad[Flag.PENETRATION] = ~c.fixed & jnp.any(dist < 0.0, -1)
         bad[Flag.TIME_STEP] = jnp.zeros(s.pos.shape[:1], bool).at[0].set(p.dt > p.dt_max)
-        flags = jnp.zeros((), jnp.int32)
-        first = jnp.full((), -1, jnp.int32)
-        for flag, b in bad.items():
-            anyb = jnp.any(b)
-            flags = flags | jnp.where(anyb, jnp.int32(flag), 0)
-            first = jnp.where((first < 0) & anyb, jnp.argmax(b).astype(jnp.int32), first)
+        flags, first = combine(bad)
         return flags, first, jnp.zeros((), jnp.int32)
 
     def energy(s: State, nbrs, p: DEMParams, c: Consts):

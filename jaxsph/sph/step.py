@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from jax_md import space
 
 from jaxsph import eos
-from jaxsph.flags import Flag
+from jaxsph.flags import Flag, combine
 from jaxsph.kernels import get_kernel
 from jaxsph.neighbors import NeighborSpec, displacement_fn
 from jaxsph.pairs import gather_j, neighbor_pairs
@@ -167,12 +167,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         if ph.viscosity == "laminar":
             dt_lim = jnp.minimum(dt_lim, 0.25 * h * h / p.nu)
         bad[Flag.TIME_STEP] = jnp.zeros(fluid.shape, bool).at[0].set(p.dt > dt_lim)
-        flags = jnp.zeros((), jnp.int32)
-        first = jnp.full((), -1, jnp.int32)
-        for flag, b in bad.items():
-            anyb = jnp.any(b)
-            flags = flags | jnp.where(anyb, jnp.int32(flag), 0)
-            first = jnp.where((first < 0) & anyb, jnp.argmax(b).astype(jnp.int32), first)
+        flags, first = combine(bad)
         crossings = jnp.sum(bad.get(Flag.WALL_CROSSING, jnp.zeros((), bool)), dtype=jnp.int32)
         return flags, first, crossings
 
