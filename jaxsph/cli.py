@@ -99,7 +99,8 @@ def cmd_run(args):
     if scene == "waterfall":
         from jaxsph.waterfall import run_waterfall
         resolve_config(scene, ov)
-        return run_waterfall(ov, Path(args.out) if args.out else Path("runs/waterfall"), progress=not args.json)
+        return run_waterfall(ov, Path(args.out) if args.out else Path("runs/waterfall"), progress=not args.json,
+                             n_frames=args.frames if resume else 22, resume=resume)
     if scene in DEM_SCENES:
         from jaxsph.dem import validate as dv
         mod, cfg = resolve_config(scene, ov)

@@ -78,7 +78,7 @@ def geometry_figure(path, overrides: Optional[dict] = None, height: Optional[flo
 
 
 def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = None, progress: bool = True,
-                  fatal: Optional[int] = None, gif: bool = False, n_frames: int = 22) -> dict:
+                  fatal: Optional[int] = None, gif: bool = False, n_frames: int = 22, resume: bool = False) -> dict:
     """One waterfall run at ``height`` (see module doc).  Returns the summary dict (also summary.json).
 
     ``fatal``: flags that stop the run (default: NaN, density range, time step, left box, wall crossing).  A
@@ -93,10 +93,16 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
     n = wf.n_steps
     out = Path(out_dir) if out_dir is not None else None
     frame_every = max(1, n // max(1, n_frames)) if out is not None else 0
-    writer = FrameWriter(out, "particles") if out is not None else None
+    writer = FrameWriter(out, "particles", append=resume) if out is not None else None
+    if out is not None and not resume:
+        from jaxsph.config import to_toml
+        from jaxsph.io.atomic import atomic_write_text
+        atomic_write_text(out / "config.toml", "# scene: waterfall\n" + to_toml(cfg))
+        write_json(out / "run.json", {"scene": "waterfall", "frames": n_frames})
 
     def on_frame(step, frame):
-        writer.write(step, frame[0], frame[1])
+        if not (resume and step == 0):
+            writer.write(step, frame[0], frame[1])
 
     summary = {"case": "waterfall", "height": H, "settings": to_dict(cfg), "n_particles": wf.layout.n,
                "n_fluid": wf.layout.n_fluid, "n_wall": wf.layout.n_wall, "wall_layers": wf.layout.layers,
@@ -106,7 +112,8 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
     try:
         res = simulate(wf.model, p, s0, wf.consts, n, observe=observe, frame_every=frame_every,
                        frame_fields=_frame_fields(wf) if out is not None else None, progress=progress,
-                       fatal=FATAL_DEFAULT if fatal is None else fatal, on_frame=on_frame if writer else None)
+                       fatal=FATAL_DEFAULT if fatal is None else fatal, on_frame=on_frame if writer else None,
+                       checkpoint_path=out / "checkpoint.npz" if out is not None else None, resume=resume)
     except SimulationError as e:
         summary.update(failed={"step": e.step, "time": e.time, "particle": e.particle, "flags": describe(e.flags),
                                "message": str(e)}, E_mean=None)
