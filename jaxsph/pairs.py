@@ -1,9 +1,9 @@
 """Lift scalar pair physics over a jax-md neighbour list.
 
-A pair function is written once for one pair, f(dr, r, i, j), where dr = x_i - x_j (m, the minimum image in
-periodic boxes), r = |dr| and i, j are pytrees of per-particle fields of the two particles.  ``pair_sum``
-evaluates it for all pairs of a Dense neighbour list at once (numpy broadcasting does the lifting) and sums
-over each particle's neighbours, masking the padding.  Distances are made safe: padded slots and coincident
+Scalar pair physics (``sph/*_pair`` functions) is written once for one pair in terms of dr = x_i - x_j (m, the
+minimum image in periodic boxes), r = |dr| and the fields of i and j; evaluated on the (N, K) arrays of a Dense
+neighbour list (``neighbor_pairs``, ``gather_j``), numpy broadcasting does the lifting, and ``neighbor_sum``
+sums over each particle's neighbours, masking the padding.  Distances are made safe: padded slots and coincident
 particles get r = 1 and a zero mask, so neither the value nor its gradient can become NaN.
 """
 
@@ -33,11 +33,6 @@ def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array) -> Pa
     return Pairs(idx, mask, jnp.where(mask[..., None], dr, 0.0), r)
 
 
-def gather_i(tree):
-    """Per-particle fields of particle i, broadcastable against (N, K, ...)."""
-    return jax.tree_util.tree_map(lambda x: x[:, None], tree)
-
-
 def gather_j(tree, pairs: Pairs):
     """Per-particle fields of each neighbour j, shape (N, K, ...)."""
     def take(x):
@@ -45,23 +40,10 @@ def gather_j(tree, pairs: Pairs):
     return jax.tree_util.tree_map(take, tree)
 
 
-def pair_sum(fn: Callable, pairs: Pairs, fields, mask=None):
-    """sum_j fn(dr_ij, r_ij, fields_i, fields_j) over the neighbours of every particle.
-
-    ``fn`` may return an array or a pytree of arrays of shape (N, K) or (N, K, dim); ``mask`` (N, K) further
-    restricts which pairs count (e.g. fluid-fluid only).
-    """
-    m = pairs.mask if mask is None else pairs.mask & mask
-    out = fn(pairs.dr, pairs.r[..., None], gather_i(fields), gather_j(fields, pairs))
-
-    def reduce(v):
-        mm = m if v.ndim == 2 else m[..., None]
-        if v.ndim == 3 and v.shape[-1] == 1:
-            v = v[..., 0]
-            mm = m
-        return jnp.sum(jnp.where(mm, v, 0.0), axis=1)
-
-    return jax.tree_util.tree_map(reduce, out)
+def neighbor_sum(values, mask):
+    """sum_j values[i, j] over each particle's neighbours where ``mask`` (N, K) holds; values (N, K) or (N, K, d)."""
+    mm = mask if values.ndim == 2 else mask[..., None]
+    return jnp.sum(jnp.where(mm, values, 0.0), axis=1)
 
 
 def safe_norm(x, axis=-1, eps=1e-30):

@@ -31,7 +31,3 @@ class SPHParams(NamedTuple):
 
     def astype(self, dtype):
         return SPHParams(*(jnp.asarray(v, dtype) for v in self))
-
-
-def as_params(p: SPHParams, dtype) -> SPHParams:
-    return SPHParams(*(jnp.asarray(v, dtype) for v in p))

@@ -66,7 +66,7 @@ def validate_dam_break(overrides=None, progress=False, shift_max=0.2):
     res = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, observe=dam_break.front_observer(s),
                    progress=progress)
     a = s.meta["a"]
-    T = res.times * math.sqrt(2 * cfg.g * a / a**2) if False else res.times * math.sqrt(2 * cfg.g / a)
+    T = res.times * math.sqrt(2 * cfg.g / a)
     Z = res.observables["front"] / a
     ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
     sel = (ref["T"] <= 3.0) & (ref["T"] > 0)

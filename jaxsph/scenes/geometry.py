@@ -30,9 +30,6 @@ def box_walls(lo, hi, dp, layers, open_top=True, sides=(0,)):
         outer_hi[-1] += t
     pts = lattice(outer_lo, outer_hi, dp)
     inside = np.all((pts > lo) & (pts < hi), axis=1)
-    for a in range(dim - 1):
-        if a not in sides:
-            inside |= False
     # keep points outside the fluid box only
     keep = ~inside
     if open_top:

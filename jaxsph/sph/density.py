@@ -15,6 +15,6 @@ def continuity_pair(grad_w, vi, vj, mj):
 
 
 def diffusion_pair(dr, r, grad_w, rho_i, rho_j, mj, p, h):
-    hydro = -p.rho0 * p.g * dr[..., -1] / p.c0**2 if p is not None else 0.0
+    hydro = -p.rho0 * p.g * dr[..., -1] / p.c0**2
     psi = 2.0 * (rho_i - rho_j - hydro) * (dr * grad_w).sum(-1) / (r[..., 0] ** 2 + 0.01 * h * h)
     return p.delta * h * p.c0 * psi * mj / rho_j

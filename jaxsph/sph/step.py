@@ -17,7 +17,7 @@ from jaxsph import eos
 from jaxsph.flags import Flag, combine
 from jaxsph.kernels import get_kernel
 from jaxsph.neighbors import NeighborSpec, displacement_fn
-from jaxsph.pairs import gather_j, neighbor_pairs
+from jaxsph.pairs import gather_j, neighbor_pairs, neighbor_sum
 from jaxsph.sph import density, momentum, viscosity, walls, xsph
 from jaxsph.sph.physics import Physics
 from jaxsph.sph.state import Consts, State
@@ -37,11 +37,6 @@ class Model(NamedTuple):
     rates: Callable
     check: Callable
     kind: str = "sph"
-
-
-def _nsum(v, mask):
-    mm = mask if v.ndim == 2 else mask[..., None]
-    return jnp.sum(jnp.where(mm, v, 0.0), axis=1)
 
 
 def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable] = None) -> Model:
@@ -64,7 +59,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
 
         if ph.density == "summation":
             _traced("summation_density")
-            rho = mass * (_nsum(w, sph_mask) + kern.w(jnp.zeros((), w.dtype), h, dim))
+            rho = mass * (neighbor_sum(w, sph_mask) + kern.w(jnp.zeros((), w.dtype), h, dim))
         else:
             rho = state.rho
         prs = eos.pressure(ph.eos, rho, p)
@@ -73,7 +68,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         vv_j = v_j
         if ph.wall == "dummy":
             _traced("dummy_wall")
-            sums = (_nsum(a, pairs.mask) for a in walls.extrapolation_pair(
+            sums = (neighbor_sum(a, pairs.mask) for a in walls.extrapolation_pair(
                 pairs.dr, w, p_j, rho_j, v_j, fluid_j))
             pw, vw = walls.dummy_wall_values(tuple(sums), p, fluid)
             prs = jnp.where(fluid, prs, pw)
@@ -84,19 +79,19 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
 
         rho_i, p_i = rho[:, None], prs[:, None]
         v_i = vel[:, None]
-        acc = _nsum(momentum.pressure_pair(grad_w, p_i, p_j, rho_i, rho_j, mass), sph_mask)
+        acc = neighbor_sum(momentum.pressure_pair(grad_w, p_i, p_j, rho_i, rho_j, mass), sph_mask)
         if ph.viscosity == "artificial":
             _traced("artificial_viscosity")
-            acc = acc + _nsum(viscosity.artificial_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, v_j, rho_i,
+            acc = acc + neighbor_sum(viscosity.artificial_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, v_j, rho_i,
                                                         rho_j, mass, p, h), sph_mask)
         elif ph.viscosity == "laminar":
             _traced("laminar_viscosity")
-            acc = acc + _nsum(viscosity.laminar_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, vv_j, rho_i,
+            acc = acc + neighbor_sum(viscosity.laminar_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, vv_j, rho_i,
                                                      rho_j, mass, p, h), sph_mask)
         if ph.wall == "repulsive":
             _traced("repulsive_wall")
             n_j = gather_j(consts.normal, pairs)
-            acc = acc + _nsum(walls.repulsive_pair(pairs.dr, n_j, ~fluid_j, p, h, dp), pairs.mask)
+            acc = acc + neighbor_sum(walls.repulsive_pair(pairs.dr, n_j, ~fluid_j, p, h, dp), pairs.mask)
         if ph.gravity:
             acc = acc.at[:, -1].add(-p.g)
         if ph.body:
@@ -108,10 +103,10 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         """Continuity (+ diffusion) with the given velocities (v_j: gathered), on the pairs of ``forces``."""
         pairs, grad_w, _, fluid_j, sph_mask, rho_j = ctx
         mass = p.rho0 * dp**dim
-        drho = _nsum(density.continuity_pair(grad_w, vel[:, None], v_j, mass), sph_mask)
+        drho = neighbor_sum(density.continuity_pair(grad_w, vel[:, None], v_j, mass), sph_mask)
         if ph.density_diffusion:
             _traced("density_diffusion")
-            drho = drho + _nsum(density.diffusion_pair(pairs.dr, pairs.r[..., None], grad_w, rho[:, None], rho_j,
+            drho = drho + neighbor_sum(density.diffusion_pair(pairs.dr, pairs.r[..., None], grad_w, rho[:, None], rho_j,
                                                        mass, p, h), pairs.mask & fluid_j)
         return jnp.where(fluid, drho, 0.0)
 
@@ -135,7 +130,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         if ph.xsph:
             _traced("xsph")
             mass = p.rho0 * dp**dim
-            drift = vel + _nsum(xsph.xsph_pair(w, vel[:, None], v_j, rho_now[:, None], rho_j, mass, p.eps_xsph),
+            drift = vel + neighbor_sum(xsph.xsph_pair(w, vel[:, None], v_j, rho_now[:, None], rho_j, mass, p.eps_xsph),
                                 pairs.mask & fluid_j)
         pos = jnp.where(fluid[:, None], shift(state.pos, p.dt * drift).astype(state.pos.dtype), state.pos)
         vel = vel.astype(state.vel.dtype)  # keep the carried dtypes when jax_enable_x64 is on
