@@ -247,11 +247,5 @@ def _waterfall_rows(quick, log):
 
 
 def _dem_stability_rows(quick, log):
-    try:
-        from jaxsph.dem.validate import stability_rows
-    except ImportError:
-        return []
-    rows = stability_rows(quick)
-    for r in rows:
-        log(f"{r['name']}: {r['outcome']}")
-    return rows
+    from jaxsph.dem.stability import stability_rows
+    return stability_rows(quick, log)
