@@ -78,7 +78,7 @@ class CalibrationConfig:
     smooth_T: float = setting(0.2, "-", 0.0, None, "Buchner: moving average of the simulated P over T",
                               lo_open=False)
     front_temperature: Optional[float] = setting(None, "m", 0.0, None, "soft-max front temperature (auto: dp)")
-    checkpoint: str = setting("step", choices=G.CHECKPOINTS, doc="reverse-mode memory option")
+    checkpoint: str = setting("auto", choices=G.CHECKPOINTS, doc="reverse-mode memory option")
     truncate: Optional[int] = setting(None, "steps", 0, None, "truncate the backward pass after K steps")
     dtype: str = setting("float64", choices=("float32", "float64"), doc="floating point precision")
 

@@ -11,7 +11,8 @@ Building blocks (all pure, so ``jax.grad``, ``jax.value_and_grad``, ``jax.jvp`` 
 - ``with_theta(params, theta)``: ``SPHParams`` with the fields named in the dict ``theta`` replaced (any field;
   keep ``dt`` fixed while differentiating: the step count is static).
 - ``run(setup, params, state0, nbrs, n_steps, observe, checkpoint, truncate)``: ``rollout`` of ``jaxsph.run``
-  with reverse-mode memory options ``checkpoint = "none" | "step" | "nested"`` (run.py) and, for long or
+  with reverse-mode memory options ``checkpoint = "auto" | "none" | "step" | "block" | "nested"`` (run.py;
+  the default "auto" picks the fastest option whose estimated memory fits 2 GB) and, for long or
   chaotic horizons, ``truncate = K``: the run is cut into windows of K steps and ``lax.stop_gradient`` is applied
   to the carried state at every window boundary, so the backward pass through the dynamics stops after at most
   K steps (truncated back-propagation through time).  The forward values are unchanged.
@@ -38,11 +39,8 @@ from jaxsph import eos
 from jaxsph import neighbors as nb
 from jaxsph.kernels import get_kernel
 from jaxsph.params import SPHParams
-from jaxsph.run import Health, healthy, rollout
+from jaxsph.run import CHECKPOINTS, Health, healthy, rollout
 from jaxsph.sph.state import State
-
-CHECKPOINTS = ("none", "step", "nested")
-
 
 # ----------------------------------------------------------------------------------------------- set-up pieces
 
@@ -92,7 +90,7 @@ def _merge_health(a: Health, b: Health) -> Health:
 
 
 def run(setup, params: SPHParams, state0: State, nbrs, n_steps: int, observe: Optional[Callable] = None,
-        checkpoint: str = "none", chunk: Optional[int] = None, truncate: Optional[int] = None):
+        checkpoint: str = "auto", chunk: Optional[int] = None, truncate: Optional[int] = None):
     """(final state, observables stacked over steps, health, nbrs) of ``n_steps`` (static) steps.
 
     ``truncate = K``: windows of K steps with ``lax.stop_gradient`` on the carry (state and neighbour list) at
@@ -199,7 +197,7 @@ def windowed_mse(sim, obs, window: Optional[int] = None, scale=1.0):
 # ----------------------------------------------------------------------------------------------- loss closures
 
 def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbrs=None,
-              checkpoint: str = "none", truncate: Optional[int] = None, chunk: Optional[int] = None,
+              checkpoint: str = "auto", truncate: Optional[int] = None, chunk: Optional[int] = None,
               base_params: Optional[SPHParams] = None, with_aux: bool = False):
     """loss(theta: dict) for one problem: theta holds SPHParams fields and/or "height" (m); the start is
     ``initial_state`` at that height and EOS.  ``loss_of_obs(obs, state) -> scalar``.  With ``with_aux`` the
@@ -254,6 +252,13 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
     theta = {"c0": setup.params.c0, "alpha": setup.params.alpha}
     out = dict(checkpoint=checkpoint, n_particles=int(setup.state0.pos.shape[0]), n_fluid=setup.meta["n_fluid"],
                n_steps=n_steps, dtype=dtype, neighbor_capacity=int(nbrs.max_occupancy))
+    from jaxsph.run import checkpoint_costs, choose_checkpoint, reverse_memory
+    cb, sb = reverse_memory(setup.model, setup.params, setup.state0, setup.consts, nbrs, obs_fn)
+    out["estimate_mb"] = dict(carry=cb / 2**20, step_residuals=sb / 2**20,
+                              options={k: v["bytes"] / 2**20 for k, v in checkpoint_costs(n_steps, cb, sb).items()})
+    if checkpoint == "auto":
+        out["auto_choice"] = choose_checkpoint(setup.model, setup.params, setup.state0, setup.consts, nbrs, n_steps,
+                                               obs_fn)[:2]
     rss0 = _rss_mb()
     if mode in ("both", "forward"):
         f = jax.jit(loss)

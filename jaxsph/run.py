@@ -2,8 +2,8 @@
 
 Two entry points share one step body:
 - ``rollout``: a pure function (jit, vmap and grad through it) running ``n_steps`` with a pre-sized neighbour
-  list; reverse-mode memory options ``checkpoint = "none" | "step" | "nested"`` (nested: chunks of about
-  sqrt(n_steps) steps, each chunk and each step rematerialised, memory ~ sqrt(n_steps) states).
+  list; reverse-mode memory options ``checkpoint = "auto" | "none" | "step" | "block" | "nested"`` (see
+  ``rollout``; "auto" estimates each option's memory from shapes and picks the fastest that fits).
 - ``simulate``: the host driver.  It runs segments (one jit call each, a scan over chunks of steps), checks
   the neighbour list after every chunk and, on overflow, re-runs that chunk from its start state with a list
   grown geometrically; raises ``SimulationError`` on a flag; records only what ``observe`` returns every step
@@ -78,33 +78,87 @@ def _overflowed(nbrs):
 
 
 def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optional[Callable] = None,
-            checkpoint: str = "none", chunk: Optional[int] = None, fatal: int = FATAL_DEFAULT):
+            checkpoint: str = "none", chunk: Optional[int] = None, fatal: int = FATAL_DEFAULT,
+            memory_budget_gb: Optional[float] = None):
     """Run ``n_steps`` (static) and return (final state, observables stacked over steps, health, nbrs).
 
     Pure and differentiable; the caller checks ``nbrs.did_buffer_overflow`` (``simulate_fixed`` does).
+    ``checkpoint`` (reverse-mode memory): "none" stores every step's residuals; "step" rematerialises each
+    step (stores one carry per step); "block" rematerialises blocks of ``chunk`` steps (one carry per block and
+    one block's residuals: one recomputation, like "step", with memory ~ 2 sqrt(n carry residual)); "nested"
+    rematerialises chunks of ~sqrt(n) steps and each step inside (two recomputations, least memory); "auto"
+    picks the fastest that fits ``memory_budget_gb`` (``choose_checkpoint``).
     """
+    if checkpoint == "auto":
+        checkpoint, chunk, _ = choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe,
+                                                 memory_budget_gb)
     body = _body(model, params, consts, observe, fatal)
-    if checkpoint in ("step", "nested"):
-        body = jax.checkpoint(body, prevent_cse=False)
     carry = Carry(state0, nbrs0, healthy(), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
-    if checkpoint == "nested":
-        chunk = chunk or max(1, int(round(math.sqrt(n_steps))))
+    if checkpoint in ("block", "nested"):
+        chunk = chunk or (8 if checkpoint == "block" else max(1, int(round(math.sqrt(n_steps)))))
+        inner = body if checkpoint == "block" else jax.checkpoint(body, prevent_cse=False)
         n_chunks, rest = divmod(n_steps, chunk)
 
         @jax.checkpoint
         def chunk_fn(c, _):
-            return lax.scan(body, c, None, length=chunk)
+            return lax.scan(inner, c, None, length=chunk)
 
         carry, obs = lax.scan(chunk_fn, carry, None, length=n_chunks)
         obs = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), obs)
         if rest:
-            carry, obs2 = lax.scan(body, carry, None, length=rest)
+            carry, obs2 = lax.scan(inner, carry, None, length=rest)
             obs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), obs, obs2)
     elif checkpoint in ("none", "step"):
+        if checkpoint == "step":
+            body = jax.checkpoint(body, prevent_cse=False)
         carry, obs = lax.scan(body, carry, None, length=n_steps)
     else:
-        raise ValueError(f"checkpoint: unknown '{checkpoint}', allowed: none, step, nested")
+        raise ValueError(f"checkpoint: unknown '{checkpoint}', allowed: {', '.join(CHECKPOINTS)}")
     return carry.state, obs, carry.health, carry.nbrs
+
+
+CHECKPOINTS = ("auto", "none", "step", "block", "nested")
+
+
+def _nbytes(tree) -> int:
+    return int(sum(np.prod(x.shape, dtype=np.int64) * np.dtype(x.dtype).itemsize
+                   for x in jax.tree_util.tree_leaves(tree) if hasattr(x, "shape")))
+
+
+def reverse_memory(model, params, state0, consts, nbrs0, observe=None) -> tuple:
+    """(bytes of the scan carry, bytes reverse mode saves per step without checkpointing), from shapes only
+    (``jax.eval_shape`` of ``jax.vjp`` of one step: its closure holds the residuals)."""
+    carry = Carry(state0, nbrs0, healthy(), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+
+    def one(c, p):
+        return _body(model, p, consts, observe, FATAL_DEFAULT)(c, None)
+
+    res = jax.eval_shape(lambda c, p: jax.vjp(one, c, p)[1], carry, params)
+    return _nbytes(carry), _nbytes(res)
+
+
+def checkpoint_costs(n_steps: int, carry_bytes: int, step_bytes: int) -> dict:
+    """Estimated reverse-mode memory (bytes) and forward recomputations of each option, with the best block size."""
+    k = int(min(n_steps, max(1, round(math.sqrt(n_steps * carry_bytes / max(step_bytes, 1))))))
+    c = int(max(1, round(math.sqrt(n_steps))))
+    return {
+        "none": dict(bytes=n_steps * step_bytes, recomputations=0, chunk=None),
+        "block": dict(bytes=math.ceil(n_steps / k) * carry_bytes + k * step_bytes, recomputations=1, chunk=k),
+        "step": dict(bytes=n_steps * carry_bytes + step_bytes, recomputations=1, chunk=None),
+        "nested": dict(bytes=(math.ceil(n_steps / c) + c) * carry_bytes + step_bytes, recomputations=2, chunk=c),
+    }
+
+
+def choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe=None, memory_budget_gb=None):
+    """(option, chunk, costs): "none" if its residuals fit the budget, else "block" with the best block size, else
+    "nested".  Budget: ``memory_budget_gb``, else $JAXSPH_GRAD_MEMORY_GB, else 2 GB."""
+    import os
+    budget = memory_budget_gb if memory_budget_gb is not None else float(os.environ.get("JAXSPH_GRAD_MEMORY_GB", 2.0))
+    costs = checkpoint_costs(n_steps, *reverse_memory(model, params, state0, consts, nbrs0, observe))
+    for name in ("none", "block"):
+        if costs[name]["bytes"] <= budget * 2 ** 30:
+            return name, costs[name]["chunk"], costs
+    return "nested", costs["nested"]["chunk"], costs
 
 
 def raise_on(health: Health, dt: float, fatal: int = FATAL_DEFAULT):
@@ -251,28 +305,35 @@ def _progress(n_steps, dt, enabled):
 
 
 def simulate_fixed(model, params, state0, consts, n_steps, observe=None, checkpoint="none", headroom=1.5,
-                   batched=False, max_regrows=6):
+                   batched=False, max_regrows=6, shard=None):
     """Jitted ``rollout`` with a neighbour list sized on the host; re-run with a grown list on overflow.
 
     ``batched``: leading axis of params/state0/consts is a batch; all members run in ONE vmapped jit.
+    ``shard`` (batched only; None: when more than one device is present): the batch axis of the inputs and of
+    the neighbour lists is split over all devices (``jaxsph.sweep``; padded to a multiple of the device count,
+    the padding dropped from the outputs); jit propagates the sharding, the results equal the unsharded run.
     Returns (state, observables, health, nbrs).
     """
+    from jaxsph.sweep import mesh_for, shard_batch, unpad
     fn = nb.make(model.spec)
+    pos0 = state0.pos
     if batched:
-        nbrs = nb.allocate_batch(fn, state0.pos, model.spec, extra_capacity=0)
+        nbrs = nb.allocate_batch(fn, pos0, model.spec, extra_capacity=0)
     else:
-        nbrs = nb.allocate(fn, state0.pos, model.spec)
-    nbrs = _with_headroom(fn, state0.pos, model.spec, nbrs, headroom, batched)
+        nbrs = nb.allocate(fn, pos0, model.spec)
+    nbrs = _with_headroom(fn, pos0, model.spec, nbrs, headroom, batched)
+    mesh = mesh_for(shard) if batched else None
+    (params, state0, consts), n_pad = shard_batch((params, state0, consts), mesh)
 
     def run(p, s, c, n):
         return rollout(model, p, s, c, n, n_steps, observe, checkpoint)
 
     f = jax.jit(jax.vmap(run) if batched else run)
     for _ in range(max_regrows + 1):
-        out = f(params, state0, consts, nbrs)
+        out = f(params, state0, consts, shard_batch(nbrs, mesh)[0])
         if not bool(jnp.any(out[3].did_buffer_overflow)):
-            return out
-        nbrs = (nb.grow_batch if batched else nb.grow)(fn, state0.pos, model.spec, nbrs)
+            return unpad(out, n_pad)
+        nbrs = (nb.grow_batch if batched else nb.grow)(fn, pos0, model.spec, nbrs)
     raise SimulationError(int(Flag.NEIGHBOR_OVERFLOW), n_steps, float("nan"), -1)
 
 
@@ -321,6 +382,12 @@ def load_checkpoint(path, template: Carry, fn, spec):
     from jax_md.partition import PartitionError
     z = np.load(path)
     st = template.state
+    for k in st._fields:  # any state NamedTuple (SPH, DEM with its rotation and contact history); None fields stay None
+        v, key = getattr(st, k), f"state.{k}"
+        if (v is None) != (key not in z.files) or (v is not None and z[key].shape != np.shape(v)):
+            from jaxsph.config import ConfigError
+            raise ConfigError(f"checkpoint {path}: state field {k!r} does not match this run (stored "
+                              f"{z[key].shape if key in z.files else None}, expected {None if v is None else np.shape(v)})")
     state = type(st)(**{k: (None if getattr(st, k) is None else jnp.asarray(z[f"state.{k}"], getattr(st, k).dtype))
                         for k in st._fields})
     health = Health(*(jnp.asarray(z[f"health.{k}"]) for k in Health._fields))

@@ -63,11 +63,11 @@ def test_checkpointed_equal_plain_and_truncation(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     th = {"c0": theta["c0"], "alpha": theta["alpha"]}
     grads = {}
-    for cp in ("none", "step", "nested"):
-        loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint=cp)
+    for cp, chunk in (("none", None), ("step", None), ("nested", None), ("block", 7), ("auto", None)):
+        loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint=cp, chunk=chunk)
         v, g = jax.jit(jax.value_and_grad(loss))(th)
         grads[cp] = (float(v), {k: float(x) for k, x in g.items()})
-    for cp in ("step", "nested"):
+    for cp in ("step", "nested", "block", "auto"):
         assert grads[cp][0] == pytest.approx(grads["none"][0], rel=1e-12)
         for k in th:
             assert grads[cp][1][k] == pytest.approx(grads["none"][1][k], rel=1e-9), (cp, k)
@@ -101,3 +101,20 @@ def test_windowed_mse():
     assert float(G.windowed_mse(a, b)) == pytest.approx(float(jnp.mean(a * a)))
     assert float(G.windowed_mse(a, b, 4)) == pytest.approx(0.5 * (np.mean(np.arange(4.0) ** 2)
                                                                    + np.mean(np.arange(4.0, 8.0) ** 2)))
+
+
+def test_auto_checkpoint_picks_the_fastest_option_that_fits(problem):
+    from jaxsph.run import checkpoint_costs, choose_checkpoint, reverse_memory
+    s, observe, nbrs, _, _ = problem
+    carry, step = reverse_memory(s.model, s.params, s.state0, s.consts, nbrs, observe)
+    assert 0 < carry < step  # a step saves more than the state it starts from
+    costs = checkpoint_costs(N_STEPS, carry, step)
+    assert costs["none"]["bytes"] == N_STEPS * step
+    assert costs["nested"]["bytes"] < costs["block"]["bytes"] <= costs["step"]["bytes"] < costs["none"]["bytes"]
+    gb = 2.0 ** 30
+
+    def pick(budget_bytes):
+        return choose_checkpoint(s.model, s.params, s.state0, s.consts, nbrs, N_STEPS, observe, budget_bytes / gb)[0]
+    assert pick(costs["none"]["bytes"]) == "none"
+    assert pick(costs["none"]["bytes"] - 1) == "block"
+    assert pick(costs["block"]["bytes"] - 1) == "nested"

@@ -141,7 +141,8 @@ def _lookup(hist, hist_j, idx):
     """History of each neighbour slot (N, K, dim) from the id-keyed table."""
     n = idx.shape[0]
     match = (idx[:, :, None] == hist_j[:, None, :]) & (idx[:, :, None] < n)
-    return jnp.einsum("nkc,ncd->nkd", match.astype(hist.dtype), hist)
+    h = jnp.take_along_axis(hist, jnp.argmax(match, axis=2)[..., None], axis=1)  # ids are unique per row
+    return jnp.where(jnp.any(match, axis=2)[..., None], h, 0.0)
 
 
 def _store(h, idx, contact, cap):
