@@ -105,7 +105,8 @@ def cmd_run(args):
         from jaxsph.dem import validate as dv
         mod, cfg = resolve_config(scene, ov)
         if scene == "dem_pile":
-            return dv.run_dem_pile(ov)
+            out = Path(args.out) if args.out else Path("runs/dem_pile")
+            return dv.run_dem_pile(ov, progress=not args.json, out_dir=out, frames=args.frames, resume=resume)
         if scene == "dem_impact":
             return dv.validate_dem_impact(overrides=ov)
         return dv.sweep_dem_bounce([cfg.restitution], ov)

@@ -6,7 +6,8 @@ jax-md facts this module handles (jax-md 0.2.29):
   it after every chunk and re-runs the chunk with a list grown geometrically (``grow``).
 - A box side below 3 (cutoff + skin) disables the cell list (O(N^2)); ``make`` warns.
 - For vmap every member needs the same static capacities: ``allocate_batch`` sizes each member on the host
-  and rebuilds all with the worst case.
+  and rebuilds all with the worst case; members with bit-identical start positions (a sweep over a material
+  parameter) share one host allocation, which is the slow, op-by-op part.
 """
 
 from __future__ import annotations
@@ -84,24 +85,42 @@ def grow(fn, pos, spec: NeighborSpec, old, factor: float = 2.0):
     return _rebuild_with(fn, pos, fresh, spec, max_occupancy=occ, cell_capacity=cell)
 
 
+def _same_start(pos_batch):
+    """For each member, the first member with bit-identical positions (members sharing a start, e.g. a sweep
+    over a material parameter, share one host-side allocation: the lists depend on the positions only)."""
+    host = np.asarray(pos_batch)
+    first = []
+    for b in range(host.shape[0]):
+        first.append(next((a for a in sorted(set(first)) if np.array_equal(host[a], host[b])), b))
+    return first
+
+
+def _stack_members(members: dict, first):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[members[a] for a in first])
+
+
 def allocate_batch(fn, pos_batch, spec: NeighborSpec, extra_capacity: int = 0):
     """One neighbour list per batch member, all with the worst-case capacities, stacked along axis 0."""
     pos_batch = jnp.asarray(pos_batch)
-    singles = [fn.allocate(pos_batch[b], extra_capacity=extra_capacity) for b in range(pos_batch.shape[0])]
-    occ = max(s.max_occupancy for s in singles)
-    cells = [s.cell_list_capacity for s in singles if s.cell_list_capacity is not None]
+    first = _same_start(pos_batch)
+    uniq = sorted(set(first))
+    singles = {b: fn.allocate(pos_batch[b], extra_capacity=extra_capacity) for b in uniq}
+    occ = max(s.max_occupancy for s in singles.values())
+    cells = [s.cell_list_capacity for s in singles.values() if s.cell_list_capacity is not None]
     cell = max(cells) if cells else None
-    members = [_rebuild_with(fn, pos_batch[b], singles[0], spec, max_occupancy=occ, cell_capacity=cell)
-               for b in range(pos_batch.shape[0])]
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members)
+    members = {b: _rebuild_with(fn, pos_batch[b], singles[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)
+               for b in uniq}
+    return _stack_members(members, first)
 
 
 def grow_batch(fn, pos_batch, spec: NeighborSpec, old, factor: float = 2.0):
-    members = [grow(fn, pos_batch[b], spec, jax.tree_util.tree_map(lambda x: x[b], old), factor)
-               for b in range(pos_batch.shape[0])]
-    occ = max(m.max_occupancy for m in members)
-    cells = [m.cell_list_capacity for m in members if m.cell_list_capacity is not None]
+    """``grow`` for every member of a stacked batch, then all rebuilt with the worst-case capacities."""
+    first = _same_start(pos_batch)
+    uniq = sorted(set(first))
+    members = {b: grow(fn, pos_batch[b], spec, jax.tree_util.tree_map(lambda x: x[b], old), factor) for b in uniq}
+    occ = max(m.max_occupancy for m in members.values())
+    cells = [m.cell_list_capacity for m in members.values() if m.cell_list_capacity is not None]
     cell = max(cells) if cells else None
-    members = [_rebuild_with(fn, pos_batch[b], members[0], spec, max_occupancy=occ, cell_capacity=cell)
-               for b in range(pos_batch.shape[0])]
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members)
+    members = {b: _rebuild_with(fn, pos_batch[b], members[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)
+               for b in uniq}
+    return _stack_members(members, first)

@@ -194,9 +194,12 @@ def stability_cases(quick=False):
                                                                   t_end="0.1")))
     cases.append(("stiff EOS c0 = 100 sqrt(gH), linear", db, dict(coarse, c0=repr(100 * math.sqrt(g * H)),
                                                                  eos="linear", t_end="0.1")))
+    # a fixed spacing: with dp scaled by the height the runs would be Froude-similar (identical in every
+    # dimensionless number, as the quick study first showed), so taller columns would stress nothing
+    dp_h = 0.025 if quick else 0.0125
     for h in ([0.5, 2.0] if quick else [0.25, 0.5, 1.0, 2.0]):
-        cases.append((f"dam break column height {h} m", db, dict(width=repr(h / 2), dp=repr(h / 2 / 12),
-                                                                t_end=repr(1.0 * math.sqrt(h / 0.1143) * 0.1))))
+        cases.append((f"dam break column height {h} m, dp = {dp_h} m", db,
+                      dict(width=repr(h / 2), dp=repr(dp_h), t_end=repr(1.0 * math.sqrt(h / 0.1143) * 0.1))))
     for a in ([0.0, 1.0] if quick else [0.0, 0.01, 0.1, 0.5, 1.0]):
         cases.append((f"artificial viscosity alpha = {a}", db, dict(coarse, alpha=repr(a), t_end="0.15")))
     cases.append(("very viscous Poiseuille (viscous limit active)", "poiseuille",

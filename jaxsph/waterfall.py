@@ -256,8 +256,13 @@ def _health_list(health):
 
 
 def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, autodiff: bool = True,
-               n_steps: Optional[int] = None, max_regrows: int = 4):
-    """Run the batch (see module doc); returns (raw dict of numpy arrays, Waterfall, timing dict)."""
+               n_steps: Optional[int] = None, max_regrows: int = 4, shard: Optional[bool] = None):
+    """Run the batch (see module doc); returns (raw dict of numpy arrays, Waterfall, timing dict).
+
+    ``shard`` (None: when more than one device is present): the heights, the FD heights and their neighbour
+    lists are split over all devices along the batch axis (``jaxsph.sweep``, each group padded to a multiple
+    of the device count, the padding dropped); the results equal the unsharded sweep.  ``raw["n_devices"]``."""
+    from jaxsph.sweep import mesh_for, n_devices, shard_batch, unpad
     heights = [float(h) for h in heights]
     members_fd = [h + s * fd_step for h in heights for s in (-1.0, 1.0)] if fd_step else []
     all_h = heights + members_fd
@@ -280,9 +285,11 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     hc = jnp.asarray(heights, wf.dtype)
     hf = jnp.asarray(members_fd if F else [0.0], wf.dtype)
     timing = {}
+    mesh = mesh_for(shard)
+    (hc, pad_c), (hf, pad_f) = shard_batch(hc, mesh), shard_batch(hf, mesh)
     for _ in range(max_regrows + 1):
-        nb_c = jax.tree_util.tree_map(lambda x: x[:B], nbrs)
-        nb_f = jax.tree_util.tree_map(lambda x: x[B:], nbrs)
+        nb_c = shard_batch(jax.tree_util.tree_map(lambda x: x[:B], nbrs), mesh)[0]
+        nb_f = shard_batch(jax.tree_util.tree_map(lambda x: x[B:], nbrs), mesh)[0]
         t0 = time.perf_counter()
         comp = jax.jit(batch).lower(hc, hf, nb_c, nb_f).compile()
         timing["compile_time_s"] = time.perf_counter() - t0
@@ -302,7 +309,10 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     else:
         raise SimulationError(int(Flag.NEIGHBOR_OVERFLOW), n, float("nan"), -1)
     obs_c, dobs_c, h_c, _, res_f = out
+    obs_c, dobs_c, h_c = unpad((obs_c, dobs_c, h_c), pad_c)
+    res_f = unpad(res_f, pad_f) if F else None
     raw = {"heights": np.asarray(heights), "fd_heights": np.asarray(members_fd), "n_steps": n,
+           "n_devices": n_devices(mesh),
            "dt": float(wf.params(heights[0]).dt),
            "obs": {k: np.asarray(v) for k, v in obs_c.items()},
            "dobs": {k: np.asarray(v) for k, v in dobs_c.items()} if dobs_c is not None else None,
@@ -322,13 +332,15 @@ def _slope(h, e):
 
 
 def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional[Path] = None,
-                    fd_step: float = 0.01, progress: bool = True, autodiff: bool = True) -> dict:
+                    fd_step: float = 0.01, progress: bool = True, autodiff: bool = True,
+                    shard: Optional[bool] = None) -> dict:
     """All heights and their +-fd_step members in one jit call; dE/dH by jax.jvp and by central differences of
-    the time-mean smooth zone energy.  Returns (and writes to out_dir/sweep.json) the result dict."""
+    the time-mean smooth zone energy.  Returns (and writes to out_dir/sweep.json) the result dict.
+    ``shard``: split the batch over all devices (see ``sweep_core``); the result records ``n_devices``."""
     if progress:
         print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members in one "
               "jit call (no progress bar inside a compiled batch)", flush=True)
-    raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff)
+    raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard)
     cfg = wf.cfg
     o = raw["obs"]
     e_mean = o["E_zone"].mean(-1)
@@ -346,7 +358,7 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
            "batch_members": len(raw["heights"]) + len(raw["fd_heights"]),
            "wall_time_s": timing["wall_time_s"], "compile_time_s": timing["compile_time_s"],
            "batch_memory_mb": timing["batch_memory_mb"], "neighbor_capacity": raw["neighbor_capacity"],
-           "health": raw["health"], "seed_faithful": cfg.seed_faithful,
+           "health": raw["health"], "seed_faithful": cfg.seed_faithful, "n_devices": raw["n_devices"],
            "method": "one jax.jit: vmap(jax.jvp(run)) over heights + vmap(run) over H +- fd_step; "
                      "dE/dH of the time mean of E_zone_smooth"}
     if raw["obs_fd"] is not None:

@@ -1,11 +1,11 @@
-"""Writes the notebooks (stored without outputs).  Each reads JAXSPH_NB_SMALL=1 to run at test size."""
+"""Writes the notebooks (stored without outputs).  Each reads JAXSPH_NB_SMALL=1 to run at test size, and its last
+cell shows its figure inline (``plt.show()`` under ``%matplotlib inline``: a ``display_data`` image/png output)."""
 
 import nbformat as nbf
 
 HEAD = """import os
 SMALL = os.environ.get("JAXSPH_NB_SMALL") == "1"   # the test suite runs every notebook at a small size
-import matplotlib
-matplotlib.use("Agg" if SMALL else matplotlib.get_backend())
+%matplotlib inline
 import matplotlib.pyplot as plt
 import numpy as np"""
 
@@ -22,7 +22,8 @@ res = sweep_waterfall(heights, sets, out_dir=None, progress=not SMALL)
         ("code", """fig, ax = plt.subplots()
 ax.plot(res["heights"], res["E_mean"], "o-", label="jaxsph")
 ax.plot(res["paper"]["heights"], res["paper"]["E_mean"], "s", mfc="none", label="paper (001)")
-ax.set_xlabel("waterfall height H (m)"); ax.set_ylabel("mean zone energy (J/m)"); ax.legend()"""),
+ax.set_xlabel("waterfall height H (m)"); ax.set_ylabel("mean zone energy (J/m)"); ax.legend()
+plt.show()"""),
     ],
     "eos_calibration.ipynb": [
         ("md", "# Calibrating EOS constants by gradient descent (optax)\nA twin experiment: observations made "
@@ -33,7 +34,8 @@ sets = {"iterations": "3", "t_end": "0.02", "dtype": "float32"} if SMALL else {}
 res = calibrate_eos(sets, progress=not SMALL)
 res["true"], res["initial"], res["recovered"], res["rel_error"]"""),
         ("code", """fig, ax = plt.subplots()
-ax.semilogy(res["loss_history"]); ax.set_xlabel("iteration"); ax.set_ylabel("loss")"""),
+ax.semilogy(res["loss_history"]); ax.set_xlabel("iteration"); ax.set_ylabel("loss")
+plt.show()"""),
     ],
     "dem_restitution_sweep.ipynb": [
         ("md", "# DEM: rebound height against restitution, one vmapped batch, with d(rebound)/de"),
@@ -45,7 +47,8 @@ res = sweep_dem_bounce(es, {})
         ("code", """fig, ax = plt.subplots()
 ax.plot(res["restitution"], res["rebound_ratio"], "o", label="jaxsph")
 e = np.linspace(0, 1, 50); ax.plot(e, e**2, label="e^2")
-ax.set_xlabel("input restitution e"); ax.set_ylabel("rebound height / drop height"); ax.legend()"""),
+ax.set_xlabel("input restitution e"); ax.set_ylabel("rebound height / drop height"); ax.legend()
+plt.show()"""),
     ],
     "error_vs_runtime.ipynb": [
         ("md", "# Error against run time\nThe hydrostatic tank at several spacings and time-step factors."),
@@ -61,7 +64,8 @@ rows"""),
 for dp, cfl, err, t in rows:
     ax.loglog(t, max(err, 1e-6), "o")
     ax.annotate(f"dp={dp:.3g}, cfl={cfl}", (t, max(err, 1e-6)), fontsize=7)
-ax.set_xlabel("wall time without compilation (s)"); ax.set_ylabel("max pressure error / (rho g H)")"""),
+ax.set_xlabel("wall time without compilation (s)"); ax.set_ylabel("max pressure error / (rho g H)")
+plt.show()"""),
     ],
 }
 
@@ -72,6 +76,8 @@ if __name__ == "__main__":
         nb = nbf.v4.new_notebook()
         nb.cells = [nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
                     for kind, src in cells]
+        for i, cell in enumerate(nb.cells):  # stable ids: regenerating an unchanged notebook changes nothing
+            cell["id"] = f"cell-{i}"
         nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
         nbf.write(nb, here / name)
         print("wrote", name)

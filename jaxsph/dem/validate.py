@@ -109,10 +109,15 @@ def validate_dem_impact(cfg=None, overrides: dict = None) -> dict:
     return rep
 
 
-def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float = 1e-3) -> dict:
+def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float = 1e-3, shard: bool = None) -> dict:
     """Rebound height for each e, with d(rebound)/de by forward-mode AD (jvp through the whole run) and by
-    central finite differences (e +- fd_step as extra members): ALL members in one vmapped jit."""
+    central finite differences (e +- fd_step as extra members): ALL members in one vmapped jit.
+
+    ``shard`` (None: when more than one device is present): the members (and their params, states, neighbour
+    lists) are split over all devices along the batch axis (``jaxsph.sweep``; padded to a multiple of the
+    device count, the padding dropped); the results equal the unsharded sweep.  Recorded as ``n_devices``."""
     from jaxsph.scenes import dem_bounce as db
+    from jaxsph.sweep import mesh_for, n_devices, shard_batch, unpad
     cfg = db.DemBounceConfig()
     if overrides:
         cfg = override(cfg, overrides)
@@ -127,7 +132,7 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
     rebound = db.rebound_height(setup)
     nbrs = same_start_nbrs(setup.model.spec, setup.state0.pos, n)
 
-    def heights(e):
+    def heights(e, p, s0, c0, nbrs):
         pe = p._replace(restitution=e, wall_restitution=e)
 
         def one(pp, s, c, nn):
@@ -135,15 +140,17 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
             return rebound(st, pp), (st, health.flags)
         return jax.vmap(one)(pe, s0, c0, nbrs)
 
-    def primal_tangent(e):
-        hh, jv, aux = jax.jvp(lambda x: heights(x), (e,), (jnp.ones_like(e),), has_aux=True)
+    def primal_tangent(e, *batch):
+        hh, jv, aux = jax.jvp(lambda x: heights(x, *batch), (e,), (jnp.ones_like(e),), has_aux=True)
         return hh, jv, aux
 
-    e_all = jnp.asarray(members, dtype)
+    mesh = mesh_for(shard)
+    args, n_pad = shard_batch((jnp.asarray(members, dtype), p, s0, c0, nbrs), mesh)
     t0 = time.perf_counter()
-    f = jax.jit(primal_tangent).lower(e_all).compile()
+    f = jax.jit(primal_tangent).lower(*args).compile()
     t_compile = time.perf_counter() - t0
-    (hh, jv, (st, flags)), wall = timed(f, e_all)
+    out, wall = timed(f, *args)
+    hh, jv, (st, flags) = jax.device_get(unpad(out, n_pad))
     hh, jv = np.asarray(hh), np.asarray(jv)
     k = len(es)
     h0 = cfg.height
@@ -157,7 +164,7 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
                 d_rebound_d_e_exact=exact.tolist(), ad_rel_error=(np.abs(ad / exact - 1.0)).tolist(),
                 ad_bias=float(np.mean(ad / exact)), ad_over_fd=(ad / fd).tolist(), fd_step=h, in_flight_at_end=flying,
                 flags=int(np.bitwise_or.reduce(np.asarray(flags))), n_members=n, n_steps=setup.n_steps,
-                dt=setup.meta["dt"], wall_time_s=wall, compile_time_s=t_compile)
+                dt=setup.meta["dt"], wall_time_s=wall, compile_time_s=t_compile, n_devices=n_devices(mesh))
 
 
 def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_steps: int = 200,
@@ -208,23 +215,76 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
                 passed=bool(n_particles * n_steps / wall >= 3e6))
 
 
-def run_dem_pile(overrides: dict = None, progress: bool = False) -> dict:
-    """Column collapse (``jaxsph.scenes.dem_pile``) with the host driver (overflow recovery, flags)."""
+def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, frames: int = 20,
+                 resume: bool = False) -> dict:
+    """Column collapse (``jaxsph.scenes.dem_pile``) with the host driver (overflow recovery, flags).
+
+    Returns the pile measurement (packing fraction, angle of repose, ...) with the run's figures.  With
+    ``out_dir`` the run also writes there: ``config.toml`` (the resolved settings; ``--config`` reproduces the run),
+    ``run.json``, ``frames`` ParaView frames (``particles.pvd`` + ``frames/*.vtu``; 0: none), ``final.png``,
+    ``final_state.npz`` (every state field), ``summary.json`` (the returned dict) and ``checkpoint.npz`` after every
+    segment; ``resume=True`` continues from that checkpoint (``config.toml`` and ``run.json`` are kept) and ends bit
+    for bit where an uninterrupted run with the same ``frames`` ends.
+    """
+    from pathlib import Path
+
+    from jaxsph.config import to_dict
+    from jaxsph.flags import describe
     from jaxsph.run import simulate
     from jaxsph.scenes import dem_pile as dp
     cfg = dp.DemPileConfig()
     if overrides:
         cfg = override(cfg, overrides)
-    setup = dp.build(cfg)
+    setup = dp.build(cfg)  # a ConfigError here leaves out_dir untouched
+    out = Path(out_dir) if out_dir is not None else None
+    frames = max(0, int(frames or 0)) if out is not None else 0
+    if out is not None:
+        from jaxsph.config import to_toml
+        from jaxsph.io.atomic import atomic_write_text, write_json
+        if resume and not (out / "checkpoint.npz").is_file():
+            raise FileNotFoundError(f"--resume: no checkpoint.npz in {out}")
+        out.mkdir(parents=True, exist_ok=True)
+        if not resume:
+            atomic_write_text(out / "config.toml", "# scene: dem_pile\n" + to_toml(cfg))
+            write_json(out / "run.json", {"scene": "dem_pile", "frames": frames})
+    every = max(1, setup.n_steps // frames) if frames else 0
+    writer = None
+    if every:
+        from jaxsph.io.frames import FrameWriter
+        writer = FrameWriter(out, append=resume)
+
+    def on_frame(k, fr):
+        if not (resume and k == 0):  # frame 0 was written by the first run
+            writer.write(k, fr[0], fr[1])
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = simulate(setup.model, setup.params, setup.state0, setup.consts, setup.n_steps, progress=progress,
-                       chunk=100, segment_steps=5000)
+                       chunk=100, segment_steps=5000, frame_every=every,
+                       frame_fields=dp.frame_fields(setup.model.physics) if every else None,
+                       on_frame=on_frame if writer is not None else None,
+                       checkpoint_path=out / "checkpoint.npz" if out is not None else None, resume=resume)
+    if writer is not None:
+        writer.close()
     st = jax.device_get(res.state)
     m = dp.measure(setup, st.pos, setup.consts.radius, st.vel)
     m.update(case="dem_pile", dim=cfg.dim, n_particles=int(setup.state0.pos.shape[0]), n_steps=setup.n_steps,
              dt=setup.meta["dt"], contact_time=setup.meta["contact_time"], t_end=cfg.t_end,
              initial_height=setup.meta["height"], initial_width=setup.meta["width"], friction=cfg.friction,
              wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s, regrows=res.regrows,
-             particle_steps_per_s=setup.state0.pos.shape[0] * setup.n_steps / max(res.wall_time_s, 1e-9))
+             particle_steps_per_s=setup.state0.pos.shape[0] * setup.n_steps / max(res.wall_time_s, 1e-9),
+             neighbour_capacity=res.capacity, flags_seen=describe(int(res.health.flags)), config=to_dict(cfg))
+    if out is not None:
+        from jaxsph.io.atomic import atomic_path
+        from jaxsph.io.plots import plot_particles
+        with atomic_path(out / "final_state.npz") as tmp:
+            np.savez(tmp, **{k: np.asarray(v) for k, v in st._asdict().items() if v is not None})
+        speed = np.linalg.norm(np.asarray(st.vel), axis=-1)
+        angle = m["angle_of_repose_deg"]
+        angle = f"{angle:.1f} deg" if np.isfinite(angle) else "n/a (no flank yet)"
+        plot_particles(out / "final.png", np.asarray(st.pos), speed,
+                       f"dem_pile t = {setup.n_steps * setup.meta['dt']:.3g} s: packing {m['packing_fraction']:.3f}, "
+                       f"repose {angle}")
+        m.update(frames=len(writer.entries) if writer is not None else 0, resumed=bool(resume), out=str(out))
+        write_json(out / "summary.json", m)
     return m

@@ -166,3 +166,21 @@ def measure(setup: Setup, pos, radius, vel=None) -> dict:
     if vel is not None:
         out["max_speed_end"] = float(np.max(np.linalg.norm(np.asarray(vel), axis=-1)))
     return out
+
+
+def frame_fields(physics=None):
+    """Per-frame particle fields for output (a ``FrameWriter`` point-data dict): position, velocity, speed (m/s),
+    radius (m) and, with friction, angular velocity (rad/s; the z component in 2-D, (N, 3) in 3-D) and the number
+    of stored particle contacts per particle (``contacts``)."""
+    def fields(state, p, consts):
+        vel = np.asarray(state.vel)
+        out = {"pos": np.asarray(state.pos), "vel": vel, "speed": np.linalg.norm(vel, axis=-1),
+               "radius": np.asarray(consts.radius)}
+        if state.omega is not None:
+            w = np.asarray(state.omega)
+            out["omega"] = w[:, 0] if w.shape[-1] == 1 else w
+        if state.hist_j is not None:
+            hj = np.asarray(state.hist_j)
+            out["contacts"] = np.sum(hj < hj.shape[0], axis=1).astype(np.int32)
+        return out
+    return fields
