@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -185,13 +185,16 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
 
 # ---------------------------------------------------------------------------------------------- the sweep
 
-def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: int, fatal: int = FATAL_DEFAULT):
+def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: int, fatal: int = FATAL_DEFAULT,
+                    on_progress: Optional[Callable] = None, progress_every: int = 100):
     """``n_steps`` of B members at once (leading axis B of params_b, state_b, nbrs_b; consts shared).
 
     Like ``jaxsph.run.rollout`` under ``vmap``, except for the neighbour list: under ``vmap`` jax-md's
     "rebuild only when a particle moved past skin/2" ``lax.cond`` becomes a select and the list is rebuilt
     every step (measured 2.9x slower at B = 1); here ONE ``lax.cond`` on "any member needs a rebuild" guards
-    the vmapped update.  Differentiable (jvp) in params_b and state_b.
+    the vmapped update.  Differentiable (jvp) in params_b and state_b.  ``on_progress(k)`` (host function) is
+    called through ``jax.debug.callback`` every ``progress_every`` steps (the step counter is not batched, so
+    this is a real branch, not a per-step select).
     Returns (final states, observables (B, n_steps), health (B,), nbrs)."""
     from jaxsph.run import Health, healthy
     thr = (model.spec.skin / 2.0) ** 2
@@ -212,6 +215,9 @@ def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: 
         first = (h.step < 0) & ((flags & fatal) != 0)
         h = Health(h.flags | flags, jnp.where(first, k, h.step), jnp.where(first, part, h.particle),
                    jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
+        if on_progress is not None:
+            jax.lax.cond((k + 1) % progress_every == 0, lambda: jax.debug.callback(on_progress, k + 1),
+                         lambda: None)
         return (state, nbrs, h, k + 1), v_obs(state, params_b, consts)
 
     h0 = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,)), healthy())
@@ -221,14 +227,15 @@ def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: 
     return state, obs, h, nbrs
 
 
-def _member_fns(wf: Waterfall, n_steps: int):
+def _member_fns(wf: Waterfall, n_steps: int, on_progress: Optional[Callable] = None):
     """primal(H_b, nbrs_b) and with_tangent(H_b, nbrs_b): batched runs from heights H_b (B,)."""
     observe = wf.observer()
 
     def primal(Hb, nbrs):
         s0 = jax.vmap(wf.initial_state)(Hb)
         p = jax.vmap(wf.params)(Hb)
-        _, obs, health, nb_out = batched_rollout(wf.model, observe, p, s0, wf.consts, nbrs, n_steps)
+        _, obs, health, nb_out = batched_rollout(wf.model, observe, p, s0, wf.consts, nbrs, n_steps,
+                                                 on_progress=on_progress)
         return obs, health, nb_out.did_buffer_overflow
 
     def with_tangent(Hb, nbrs):
@@ -256,7 +263,8 @@ def _health_list(health):
 
 
 def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, autodiff: bool = True,
-               n_steps: Optional[int] = None, max_regrows: int = 4, shard: Optional[bool] = None):
+               n_steps: Optional[int] = None, max_regrows: int = 4, shard: Optional[bool] = None,
+               on_progress: Optional[Callable] = None):
     """Run the batch (see module doc); returns (raw dict of numpy arrays, Waterfall, timing dict).
 
     ``shard`` (None: when more than one device is present): the heights, the FD heights and their neighbour
@@ -269,7 +277,7 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     cfg = make_config(overrides, height=max(all_h))
     wf = Waterfall(cfg, outside_height=min(all_h))
     n = wf.n_steps if n_steps is None else int(n_steps)
-    primal, with_tangent = _member_fns(wf, n)
+    primal, with_tangent = _member_fns(wf, n, on_progress)
     B, F = len(heights), len(members_fd)
 
     def batch(hc, hf, nb_c, nb_f):
@@ -337,10 +345,25 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
     """All heights and their +-fd_step members in one jit call; dE/dH by jax.jvp and by central differences of
     the time-mean smooth zone energy.  Returns (and writes to out_dir/sweep.json) the result dict.
     ``shard``: split the batch over all devices (see ``sweep_core``); the result records ``n_devices``."""
+    bar = None
     if progress:
+        import sys
         print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members in one "
-              "jit call (no progress bar inside a compiled batch)", flush=True)
-    raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard)
+              "jit call", file=sys.stderr, flush=True)
+        wf0 = Waterfall(make_config(overrides, height=max(heights)), outside_height=min(heights))
+        groups = 2 if fd_step else 1  # the centre batch (with tangents) and the FD batch are two scans
+        from tqdm.auto import tqdm
+        bar = tqdm(total=groups * wf0.n_steps, unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=1.0,
+                   desc=f"{groups} batched scan{'s' if groups > 1 else ''} of {wf0.n_steps} steps")
+    tick = None
+    if bar is not None:
+        def tick(k):
+            bar.update(min(100, bar.total - bar.n))
+    try:
+        raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard, on_progress=tick)
+    finally:
+        if bar is not None:
+            bar.close()
     cfg = wf.cfg
     o = raw["obs"]
     e_mean = o["E_zone"].mean(-1)
