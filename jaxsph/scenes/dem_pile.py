@@ -5,7 +5,9 @@ Default: 2-D (discs moving in a plane, sphere mass and inertia), 5000 particles,
 (E = 1e7 Pa keeps the contact duration long enough for a ~1 s settling run; static overlaps stay ~1 % of R).
 The packing fraction is the solid area (2-D) / volume (3-D) fraction of a sample window in the pile's core
 (sampled on a grid of R/8 (2-D) or R/4 (3-D) points); the angle of repose is atan of the slope of a straight fit to the surface profile (the top of
-the highest particle per bin) between 15 % and 85 % of the pile height on its flank.
+the highest particle per bin) between 15 % and 85 % of the pile height on its flank.  A collapse deposit's flank
+is flatter than the static angle of repose of a poured heap of the same material.  ``settled``: the rms speed is
+below 1 % of sqrt(g d), d = 2R (a few rattlers in cavities may still move faster).
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ class DemPileConfig:
     stiffness: float = setting(2e4, "N/m", 0.0, None, "linear law spring k")
     damping: str = setting("calibrated", choices=("calibrated", "formula"), doc="damping from e")
     g: float = setting(9.81, "m/s^2", 0.0, None, "gravity")
-    t_end: float = setting(1.2, "s", 0.0, None, "end time")
+    t_end: float = setting(3.0, "s", 0.0, None, "end time (3 s: the 5000-particle collapse has settled)")
     dt_factor: float = setting(0.04, "-", 0.0, 0.05, "dt = dt_factor x contact duration")
     dt: Optional[float] = setting(None, "s", 0.0, None, "forced time step (refused above t_c/20)")
     seed: int = setting(0, "-", None, None, "random seed (radii, jitter)")
@@ -164,7 +166,11 @@ def measure(setup: Setup, pos, radius, vel=None) -> dict:
                runout=float((x + radius).max()), sample_window=[float(x0), float(x1), float(z0), float(z1)],
                n_in_sample=int(inside.sum()))
     if vel is not None:
-        out["max_speed_end"] = float(np.max(np.linalg.norm(np.asarray(vel), axis=-1)))
+        speed = np.linalg.norm(np.asarray(vel), axis=-1)
+        out["max_speed_end"] = float(np.max(speed))
+        out["rms_speed_end"] = float(np.sqrt(np.mean(speed ** 2)))
+        # settled: rms speed under 1 % of sqrt(g d), the speed of a fall through one particle diameter
+        out["settled"] = bool(out["rms_speed_end"] < 0.01 * np.sqrt(9.81 * 2.0 * R))
     return out
 
 
