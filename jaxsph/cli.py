@@ -100,24 +100,27 @@ def cmd_run(args):
         from jaxsph.waterfall import run_waterfall
         resolve_config(scene, ov)
         return run_waterfall(ov, Path(args.out) if args.out else Path("runs/waterfall"), progress=not args.json,
-                             n_frames=args.frames if resume else 22, resume=resume)
+                             n_frames=args.frames if resume else 22, resume=resume, gif=args.animate)
     if scene in DEM_SCENES:
         from jaxsph.dem import validate as dv
         mod, cfg = resolve_config(scene, ov)
         if scene == "dem_pile":
             out = Path(args.out) if args.out else Path("runs/dem_pile")
-            return dv.run_dem_pile(ov, progress=not args.json, out_dir=out, frames=args.frames, resume=resume)
+            return dv.run_dem_pile(ov, progress=not args.json, out_dir=out, frames=args.frames, resume=resume,
+                                   animate=args.animate)
         if scene == "dem_impact":
             return dv.validate_dem_impact(overrides=ov)
         return dv.sweep_dem_bounce([cfg.restitution], ov)
     mod, cfg = resolve_config(scene, ov)
     setup = mod.build(cfg)
     out = Path(args.out) if args.out else Path("runs") / scene
-    return run_sph(scene, cfg, setup, out, progress=not args.json, frames=args.frames, resume=resume)
+    return run_sph(scene, cfg, setup, out, progress=not args.json, frames=args.frames, resume=resume,
+                   animate=args.animate)
 
 
-def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False):
-    """Run an SPH setup with frames for ParaView, a snapshot PNG and summary.json in ``out``."""
+def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False, animate=False):
+    """Run an SPH setup with frames for ParaView, a snapshot PNG and summary.json in ``out``; ``animate``: also
+    ``animation.gif`` of the frames (particles coloured by speed; after a resume, of the resumed part only)."""
     from jaxsph.io.atomic import atomic_write_text, write_json
     from jaxsph.io.frames import FrameWriter
     from jaxsph.io.plots import plot_particles
@@ -143,6 +146,9 @@ def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False
     if last is not None:
         plot_particles(out / "final.png", last["pos"], last["speed"], f"{scene} t = {res.n_steps * float(setup.params.dt):.3g} s",
                        is_fluid=last["is_fluid"])
+    if animate and res.frames:
+        from jaxsph.io import animate_particles
+        animate_particles(out / "animation.gif", res.frames, title=scene, max_frames=60)
     summary = dict(scene=scene, n_particles=int(setup.state0.pos.shape[0]), n_steps=res.n_steps,
                    dt=float(setup.params.dt), t_end=res.n_steps * float(setup.params.dt),
                    wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s,
@@ -242,6 +248,7 @@ def build_parser():
     r.add_argument("scene", nargs="?")
     r.add_argument("--frames", type=int, default=20, help="number of ParaView frames")
     r.add_argument("--resume", metavar="DIR", help="continue the killed run in DIR from its last checkpoint")
+    r.add_argument("--animate", action="store_true", help="also write a GIF of the frames (coloured by speed)")
     r.set_defaults(fn=cmd_run)
     s = common(sub.add_parser("sweep", help="one vmapped batch over a parameter"))
     s.add_argument("scene")

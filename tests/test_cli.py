@@ -57,9 +57,12 @@ def test_validate_json_is_one_object(tmp_path):
 def test_run_writes_frames_summary_and_config(tmp_path):
     out = tmp_path / "run"
     r = jaxsph("run", "hydrostatic", "--set", "dp=0.03", "--set", "t_end=0.05", "--out", str(out), "--json",
-               "--frames", "3", cwd=tmp_path)
+               "--frames", "3", "--animate", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
+    from PIL import Image
+    with Image.open(out / "animation.gif") as gif:  # matplotlib's PillowWriter, one image per frame
+        assert gif.format == "GIF" and gif.n_frames >= 3
     assert summary["n_steps"] > 0
     assert (out / "summary.json").exists() and (out / "config.toml").exists() and (out / "particles.pvd").exists()
     assert len(list((out / "frames").glob("*.vtu"))) >= 3

@@ -216,7 +216,7 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
 
 
 def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, frames: int = 20,
-                 resume: bool = False) -> dict:
+                 resume: bool = False, animate: bool = False) -> dict:
     """Column collapse (``jaxsph.scenes.dem_pile``) with the host driver (overflow recovery, flags).
 
     Returns the pile measurement (packing fraction, angle of repose, ...) with the run's figures.  With
@@ -266,6 +266,9 @@ def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, f
                        checkpoint_path=out / "checkpoint.npz" if out is not None else None, resume=resume)
     if writer is not None:
         writer.close()
+        if animate and res.frames:
+            from jaxsph.io import animate_particles
+            animate_particles(out / "animation.gif", res.frames, is_fluid_field=None, title="dem_pile", max_frames=60)
     st = jax.device_get(res.state)
     m = dp.measure(setup, st.pos, setup.consts.radius, st.vel)
     m.update(case="dem_pile", dim=cfg.dim, n_particles=int(setup.state0.pos.shape[0]), n_steps=setup.n_steps,
