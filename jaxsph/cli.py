@@ -120,7 +120,7 @@ def cmd_run(args):
 
 def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False, animate=False):
     """Run an SPH setup with frames for ParaView, a snapshot PNG and summary.json in ``out``; ``animate``: also
-    ``animation.gif`` of the frames (particles coloured by speed; after a resume, of the resumed part only)."""
+    ``animation.gif`` of the frames (particles coloured by speed; after a resume, of all frames on disk)."""
     from jaxsph.io.atomic import atomic_write_text, write_json
     from jaxsph.io.frames import FrameWriter
     from jaxsph.io.plots import plot_particles
@@ -148,7 +148,9 @@ def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False
                        is_fluid=last["is_fluid"])
     if animate and res.frames:
         from jaxsph.io import animate_particles
-        animate_particles(out / "animation.gif", res.frames, title=scene, max_frames=60)
+        from jaxsph.io.frames import read_frames
+        series = read_frames(out / "particles.pvd") if resume else res.frames  # resumed: the whole run from disk
+        animate_particles(out / "animation.gif", series, title=scene, max_frames=60)
     summary = dict(scene=scene, n_particles=int(setup.state0.pos.shape[0]), n_steps=res.n_steps,
                    dt=float(setup.params.dt), t_end=res.n_steps * float(setup.params.dt),
                    wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s,

@@ -90,16 +90,26 @@ def _merge_health(a: Health, b: Health) -> Health:
 
 
 def run(setup, params: SPHParams, state0: State, nbrs, n_steps: int, observe: Optional[Callable] = None,
-        checkpoint: str = "auto", chunk: Optional[int] = None, truncate: Optional[int] = None):
+        checkpoint: str = "auto", chunk: Optional[int] = None, truncate: Optional[int] = None,
+        memory_budget_gb: Optional[float] = None):
     """(final state, observables stacked over steps, health, nbrs) of ``n_steps`` (static) steps.
 
     ``truncate = K``: windows of K steps with ``lax.stop_gradient`` on the carry (state and neighbour list) at
     each window boundary: gradients flow back through at most K steps of dynamics (the parameters still enter
-    every window directly).  ``checkpoint`` applies inside each window.
+    every window directly).  ``checkpoint`` applies inside each window; "auto" is resolved once for the whole
+    horizon (reverse mode keeps every window's residuals).  Under ``vmap`` the estimate is per member: pass
+    ``memory_budget_gb`` = budget / batch size.
     """
     m = setup.model
     if checkpoint not in CHECKPOINTS:
         raise ValueError(f"checkpoint: unknown '{checkpoint}', allowed: {', '.join(CHECKPOINTS)}")
+    if checkpoint == "auto":
+        from jaxsph.run import choose_checkpoint
+        checkpoint, auto_chunk, _ = choose_checkpoint(m, params, state0, setup.consts, nbrs, n_steps, observe,
+                                                      memory_budget_gb)
+        chunk = chunk or auto_chunk
+    if truncate and chunk:
+        chunk = min(chunk, int(truncate))
     if not truncate or truncate >= n_steps:
         return rollout(m, params, state0, setup.consts, nbrs, n_steps, observe, checkpoint, chunk)
     K = int(truncate)
@@ -198,7 +208,8 @@ def windowed_mse(sim, obs, window: Optional[int] = None, scale=1.0):
 
 def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbrs=None,
               checkpoint: str = "auto", truncate: Optional[int] = None, chunk: Optional[int] = None,
-              base_params: Optional[SPHParams] = None, with_aux: bool = False):
+              base_params: Optional[SPHParams] = None, with_aux: bool = False,
+              memory_budget_gb: Optional[float] = None):
     """loss(theta: dict) for one problem: theta holds SPHParams fields and/or "height" (m); the start is
     ``initial_state`` at that height and EOS.  ``loss_of_obs(obs, state) -> scalar``.  With ``with_aux`` the
     closure returns (loss, (obs, health, overflow)) (for ``has_aux=True``)."""
@@ -208,7 +219,8 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
     def loss(theta):
         p = with_theta(base, theta)
         s0 = initial_state(setup, p, theta.get("height"))
-        s, obs, health, nb_ = run(setup, p, s0, nbrs, n_steps, observe, checkpoint, chunk, truncate)
+        s, obs, health, nb_ = run(setup, p, s0, nbrs, n_steps, observe, checkpoint, chunk, truncate,
+                                  memory_budget_gb)
         val = loss_of_obs(obs, s)
         if with_aux:
             return val, (obs, health, jnp.any(nb_.did_buffer_overflow))

@@ -49,18 +49,34 @@ class Carry(NamedTuple):
     overflow: jax.Array  # bool: the neighbour list overflowed in a chunk that was then not applied
 
 
-def _body(model, params, consts, observe, fatal, k_end=None):
-    """One step: neighbour update, physics step, flags, observables."""
+def _compact_ok(nbrs) -> bool:
+    """Neighbour ids (and the padding id N) fit in int16."""
+    return nbrs.idx.shape[0] < 32767
+
+
+def _pack(nbrs):
+    import dataclasses
+    return dataclasses.replace(nbrs, idx=nbrs.idx.astype(jnp.int16))
+
+
+def _unpack(nbrs):
+    import dataclasses
+    return dataclasses.replace(nbrs, idx=nbrs.idx.astype(jnp.int32))
+
+
+def _body(model, params, consts, observe, fatal, k_end=None, compact=False):
+    """One step: neighbour update, physics step, flags, observables.  ``compact``: the carried neighbour ids are
+    int16 (reverse mode stores one carry per step or block: the ids are most of it)."""
 
     def advance(carry: Carry):
-        nbrs = carry.nbrs.update(lax.stop_gradient(carry.state.pos))
+        nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(lax.stop_gradient(carry.state.pos))
         state = model.step(carry.state, nbrs, params, consts)
         flags, part, cross = model.check(state, params, consts)
         h = carry.health
         first = (h.step < 0) & ((flags & fatal) != 0)
         health = Health(h.flags | flags, jnp.where(first, carry.k, h.step), jnp.where(first, part, h.particle),
                         jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
-        return Carry(state, nbrs, health, carry.k + 1, carry.overflow)
+        return Carry(state, _pack(nbrs) if compact else nbrs, health, carry.k + 1, carry.overflow)
 
     def body(carry: Carry, _):
         if k_end is None:
@@ -89,11 +105,14 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
     rematerialises chunks of ~sqrt(n) steps and each step inside (two recomputations, least memory); "auto"
     picks the fastest that fits ``memory_budget_gb`` (``choose_checkpoint``).
     """
-    if checkpoint == "auto":
-        checkpoint, chunk, _ = choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe,
-                                                 memory_budget_gb)
-    body = _body(model, params, consts, observe, fatal)
-    carry = Carry(state0, nbrs0, healthy(), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    if checkpoint == "auto":  # under vmap the estimate is per member: pass memory_budget_gb = budget / batch
+        checkpoint, auto_chunk, _ = choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe,
+                                                      memory_budget_gb)
+        chunk = chunk or auto_chunk
+    compact = checkpoint in ("step", "block", "nested") and _compact_ok(nbrs0)
+    body = _body(model, params, consts, observe, fatal, compact=compact)
+    carry = Carry(state0, _pack(nbrs0) if compact else nbrs0, healthy(), jnp.zeros((), jnp.int32),
+                  jnp.zeros((), bool))
     if checkpoint in ("block", "nested"):
         chunk = chunk or (8 if checkpoint == "block" else max(1, int(round(math.sqrt(n_steps)))))
         inner = body if checkpoint == "block" else jax.checkpoint(body, prevent_cse=False)
@@ -114,7 +133,7 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
         carry, obs = lax.scan(body, carry, None, length=n_steps)
     else:
         raise ValueError(f"checkpoint: unknown '{checkpoint}', allowed: {', '.join(CHECKPOINTS)}")
-    return carry.state, obs, carry.health, carry.nbrs
+    return carry.state, obs, carry.health, _unpack(carry.nbrs) if compact else carry.nbrs
 
 
 CHECKPOINTS = ("auto", "none", "step", "block", "nested")
@@ -126,15 +145,17 @@ def _nbytes(tree) -> int:
 
 
 def reverse_memory(model, params, state0, consts, nbrs0, observe=None) -> tuple:
-    """(bytes of the scan carry, bytes reverse mode saves per step without checkpointing), from shapes only
-    (``jax.eval_shape`` of ``jax.vjp`` of one step: its closure holds the residuals)."""
+    """(bytes of the scan carry as the checkpointed options store it, bytes reverse mode saves per step without
+    checkpointing), from shapes only (``jax.eval_shape`` of ``jax.vjp`` of one step: its closure holds the
+    residuals)."""
     carry = Carry(state0, nbrs0, healthy(), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    stored = carry._replace(nbrs=_pack(nbrs0)) if _compact_ok(nbrs0) else carry
 
     def one(c, p):
         return _body(model, p, consts, observe, FATAL_DEFAULT)(c, None)
 
     res = jax.eval_shape(lambda c, p: jax.vjp(one, c, p)[1], carry, params)
-    return _nbytes(carry), _nbytes(res)
+    return _nbytes(stored), _nbytes(res)
 
 
 def checkpoint_costs(n_steps: int, carry_bytes: int, step_bytes: int) -> dict:
@@ -325,8 +346,13 @@ def simulate_fixed(model, params, state0, consts, n_steps, observe=None, checkpo
     mesh = mesh_for(shard) if batched else None
     (params, state0, consts), n_pad = shard_batch((params, state0, consts), mesh)
 
+    budget = None
+    if checkpoint == "auto" and batched:  # the auto estimate is per member
+        import os
+        budget = float(os.environ.get("JAXSPH_GRAD_MEMORY_GB", 2.0)) / state0.pos.shape[0]
+
     def run(p, s, c, n):
-        return rollout(model, p, s, c, n, n_steps, observe, checkpoint)
+        return rollout(model, p, s, c, n, n_steps, observe, checkpoint, memory_budget_gb=budget)
 
     f = jax.jit(jax.vmap(run) if batched else run)
     for _ in range(max_regrows + 1):

@@ -357,7 +357,7 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
                    desc=f"{groups} batched scan{'s' if groups > 1 else ''} of {wf0.n_steps} steps")
     tick = None
     if bar is not None:
-        def tick(k):
+        def tick(k):  # called every progress_every (100) steps of each batched scan
             bar.update(min(100, bar.total - bar.n))
     try:
         raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard, on_progress=tick)

@@ -63,20 +63,31 @@ def test_checkpointed_equal_plain_and_truncation(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     th = {"c0": theta["c0"], "alpha": theta["alpha"]}
     grads = {}
-    for cp, chunk in (("none", None), ("step", None), ("nested", None), ("block", 7), ("auto", None)):
-        loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint=cp, chunk=chunk)
+    # "auto" with a 20 MB budget cannot store every step (about 1 GB here) and must pick block or nested
+    for cp, chunk, budget in (("none", None, None), ("step", None, None), ("nested", None, None), ("block", 7, None),
+                              ("auto", None, 0.02)):
+        loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint=cp, chunk=chunk,
+                           memory_budget_gb=budget)
         v, g = jax.jit(jax.value_and_grad(loss))(th)
         grads[cp] = (float(v), {k: float(x) for k, x in g.items()})
+    from jaxsph.run import choose_checkpoint
+    assert choose_checkpoint(s.model, s.params, s.state0, s.consts, nbrs, N_STEPS, observe, 0.02)[0] != "none"
     for cp in ("step", "nested", "block", "auto"):
         assert grads[cp][0] == pytest.approx(grads["none"][0], rel=1e-12)
         for k in th:
             assert grads[cp][1][k] == pytest.approx(grads["none"][1][k], rel=1e-9), (cp, k)
-    # truncated backward pass: same value, different (finite) gradient
-    loss_t = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, truncate=50)
-    v, g = jax.jit(jax.value_and_grad(loss_t))(th)
-    assert float(v) == pytest.approx(grads["none"][0], rel=1e-12)
-    assert all(np.isfinite(float(x)) for x in g.values())
-    assert float(g["c0"]) != pytest.approx(grads["none"][1]["c0"], rel=1e-6)
+    # truncated backward pass: same value, different (finite) gradient; "auto" resolved once for the horizon
+    gt = {}
+    for cp in ("none", "auto"):
+        loss_t = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, truncate=50, checkpoint=cp,
+                             memory_budget_gb=0.02)
+        v, g = jax.jit(jax.value_and_grad(loss_t))(th)
+        assert float(v) == pytest.approx(grads["none"][0], rel=1e-12)
+        assert all(np.isfinite(float(x)) for x in g.values())
+        assert float(g["c0"]) != pytest.approx(grads["none"][1]["c0"], rel=1e-6)
+        gt[cp] = g
+    for k in th:
+        assert float(gt["auto"][k]) == pytest.approx(float(gt["none"][k]), rel=1e-9)
 
 
 def test_grad_of_vmap_equals_vmap_of_grad(problem):

@@ -81,8 +81,9 @@ def _bounce(e, quick):
     def check(setup, res):
         h = float(reb(res.state, setup.params))
         ratio = h / setup.meta["h0"]
-        ok = db.in_flight(setup, res.state, None) and ratio <= 1.05 * e ** 2
-        return ratio - e ** 2, dict(test="in flight after the bounce, rebound <= 1.05 e^2 h0 (no energy gained)",
+        ok = db.in_flight(setup, res.state, None) and ratio <= min(1.0, 1.05 * e ** 2)
+        return ratio - e ** 2, dict(test="in flight after the bounce, rebound <= min(1, 1.05 e^2) h0 (no energy "
+                                         "gained)",
                                     rebound_ratio=ratio, expected=e ** 2, measured_e_over_input=math.sqrt(ratio) / e,
                                     passed=bool(ok))
     return _run(row, s, _overlap_observer(s.meta["floor"]), check)
@@ -110,7 +111,8 @@ def _impact(name, sets):
         err = max(abs(m["delta_max"] / o["delta_max"] - 1), abs(m["force_max"] / o["force_max"] - 1))
         drift = m["restitution"] ** 2 - cfg.restitution ** 2
         return drift, dict(test="delta_max and F_max within 1 % of Hertz, e within 1 %", hertz_error=err,
-                           restitution=m["restitution"], passed=bool(err < 0.01 and abs(math.sqrt(max(drift + 1, 0)) - 1) < 0.01))
+                           restitution=m["restitution"],
+                           passed=bool(err < 0.01 and abs(m["restitution"] / cfg.restitution - 1) < 0.01))
     return _run(row, s, observe, check)
 
 
@@ -150,13 +152,15 @@ def _mass_ratio(ratio=1000.0):
         vel = np.asarray(res.state.vel)
         v_s = (m_s - m_b) / (m_s + m_b) * v
         v_b = 2 * m_s / (m_s + m_b) * v
-        err = max(abs(vel[0, 0] - v_s), abs(vel[1, 0] - v_b)) / v
+        err = max(abs(vel[0, 0] / v_s - 1), abs(vel[1, 0] / v_b - 1))
         p0, p1 = m_s * v, m_s * vel[0, 0] + m_b * vel[1, 0]
         e0 = 0.5 * m_s * v ** 2
         e1 = 0.5 * m_s * np.sum(vel[0] ** 2) + 0.5 * m_b * np.sum(vel[1] ** 2)
-        return float((e1 - e0) / e0), dict(test="final velocities within 1e-3 v of the elastic rigid-body result",
-                                           velocity_error=float(err), momentum_error=float(abs(p1 - p0) / p0),
-                                           steps_per_contact=t_real / dt, passed=bool(err < 1e-3))
+        perr = abs(p1 - p0) / p0
+        return float((e1 - e0) / e0), dict(test="each final velocity within 1 % of the elastic rigid-body result, "
+                                                "momentum to 1e-9", velocity_rel_error=float(err),
+                                           momentum_error=float(perr), steps_per_contact=t_real / dt,
+                                           passed=bool(err < 1e-2 and perr < 1e-9))
     return _run(row, s, _overlap_observer(), check)
 
 

@@ -237,6 +237,8 @@ def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, f
         cfg = override(cfg, overrides)
     setup = dp.build(cfg)  # a ConfigError here leaves out_dir untouched
     out = Path(out_dir) if out_dir is not None else None
+    if resume and out is None:
+        raise ValueError("run_dem_pile: resume=True needs the out_dir that holds the checkpoint")
     frames = max(0, int(frames or 0)) if out is not None else 0
     if out is not None:
         from jaxsph.config import to_toml
@@ -268,7 +270,9 @@ def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, f
         writer.close()
         if animate and res.frames:
             from jaxsph.io import animate_particles
-            animate_particles(out / "animation.gif", res.frames, is_fluid_field=None, title="dem_pile", max_frames=60)
+            from jaxsph.io.frames import read_frames
+            series = read_frames(out / "particles.pvd") if resume else res.frames
+            animate_particles(out / "animation.gif", series, is_fluid_field=None, title="dem_pile", max_frames=60)
     st = jax.device_get(res.state)
     m = dp.measure(setup, st.pos, setup.consts.radius, st.vel)
     m.update(case="dem_pile", dim=cfg.dim, n_particles=int(setup.state0.pos.shape[0]), n_steps=setup.n_steps,

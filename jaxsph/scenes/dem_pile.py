@@ -170,7 +170,8 @@ def measure(setup: Setup, pos, radius, vel=None) -> dict:
         out["max_speed_end"] = float(np.max(speed))
         out["rms_speed_end"] = float(np.sqrt(np.mean(speed ** 2)))
         # settled: rms speed under 1 % of sqrt(g d), the speed of a fall through one particle diameter
-        out["settled"] = bool(out["rms_speed_end"] < 0.01 * np.sqrt(9.81 * 2.0 * R))
+        g = float(setup.params.g) if hasattr(setup, "params") else 9.81
+        out["settled"] = bool(out["rms_speed_end"] < 0.01 * np.sqrt(g * 2.0 * R))
     return out
 
 
