@@ -12,7 +12,8 @@ Building blocks (all pure, so ``jax.grad``, ``jax.value_and_grad``, ``jax.jvp`` 
   keep ``dt`` fixed while differentiating: the step count is static).
 - ``run(setup, params, state0, nbrs, n_steps, observe, checkpoint, truncate)``: ``rollout`` of ``jaxsph.run``
   with reverse-mode memory options ``checkpoint = "auto" | "none" | "step" | "block" | "nested"`` (run.py;
-  the default "auto" picks the fastest option whose estimated memory fits 2 GB) and, for long or
+  the default "auto" picks the fastest option whose estimated memory fits the budget, ``run.choose_checkpoint``)
+  and, for long or
   chaotic horizons, ``truncate = K``: the run is cut into windows of K steps and ``lax.stop_gradient`` is applied
   to the carried state at every window boundary, so the backward pass through the dynamics stops after at most
   K steps (truncated back-propagation through time).  The forward values are unchanged.

@@ -103,7 +103,8 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
     step (stores one carry per step); "block" rematerialises blocks of ``chunk`` steps (one carry per block and
     one block's residuals: one recomputation, like "step", with memory ~ 2 sqrt(n carry residual)); "nested"
     rematerialises chunks of ~sqrt(n) steps and each step inside (two recomputations, least memory); "auto"
-    picks the fastest that fits ``memory_budget_gb`` (``choose_checkpoint``).
+    picks the fastest that fits ``memory_budget_gb`` (``choose_checkpoint``).  The checkpointed options carry
+    the neighbour ids as int16 (N < 32767): they are most of a stored carry.
     """
     if checkpoint == "auto":  # under vmap the estimate is per member: pass memory_budget_gb = budget / batch
         checkpoint, auto_chunk, _ = choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe,
@@ -170,13 +171,28 @@ def checkpoint_costs(n_steps: int, carry_bytes: int, step_bytes: int) -> dict:
     }
 
 
-def choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe=None, memory_budget_gb=None):
-    """(option, chunk, costs): "none" if its residuals fit the budget, else "block" with the best block size, else
-    "nested".  Budget: ``memory_budget_gb``, else $JAXSPH_GRAD_MEMORY_GB, else 2 GB."""
+def default_memory_budget_gb() -> float:
+    """$JAXSPH_GRAD_MEMORY_GB, else half the accelerator's memory, else a quarter of the host's RAM."""
     import os
-    budget = memory_budget_gb if memory_budget_gb is not None else float(os.environ.get("JAXSPH_GRAD_MEMORY_GB", 2.0))
+    if "JAXSPH_GRAD_MEMORY_GB" in os.environ:
+        return float(os.environ["JAXSPH_GRAD_MEMORY_GB"])
+    dev = jax.devices()[0]
+    if dev.platform != "cpu":
+        try:
+            return 0.5 * dev.memory_stats()["bytes_limit"] / 2 ** 30
+        except Exception:  # pragma: no cover - backend without memory stats
+            pass
+    return 0.25 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2 ** 30
+
+
+def choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe=None, memory_budget_gb=None):
+    """(option, chunk, costs): the fastest option whose estimated memory fits the budget, in the order measured on
+    a 10 k-particle, 2 000-step dam break (README): "none", then "step", then "nested" ("block" stores a whole
+    block's residuals and measured slower than "nested").  Budget: ``memory_budget_gb`` or
+    ``default_memory_budget_gb()``."""
+    budget = memory_budget_gb if memory_budget_gb is not None else default_memory_budget_gb()
     costs = checkpoint_costs(n_steps, *reverse_memory(model, params, state0, consts, nbrs0, observe))
-    for name in ("none", "block"):
+    for name in ("none", "step"):
         if costs[name]["bytes"] <= budget * 2 ** 30:
             return name, costs[name]["chunk"], costs
     return "nested", costs["nested"]["chunk"], costs
@@ -348,8 +364,7 @@ def simulate_fixed(model, params, state0, consts, n_steps, observe=None, checkpo
 
     budget = None
     if checkpoint == "auto" and batched:  # the auto estimate is per member
-        import os
-        budget = float(os.environ.get("JAXSPH_GRAD_MEMORY_GB", 2.0)) / state0.pos.shape[0]
+        budget = default_memory_budget_gb() / state0.pos.shape[0]
 
     def run(p, s, c, n):
         return rollout(model, p, s, c, n, n_steps, observe, checkpoint, memory_budget_gb=budget)

@@ -63,7 +63,7 @@ def test_checkpointed_equal_plain_and_truncation(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     th = {"c0": theta["c0"], "alpha": theta["alpha"]}
     grads = {}
-    # "auto" with a 20 MB budget cannot store every step (about 1 GB here) and must pick block or nested
+    # "auto" with a 20 MB budget cannot store every step's residuals (about 1 GB here): it picks step or nested
     for cp, chunk, budget in (("none", None, None), ("step", None, None), ("nested", None, None), ("block", 7, None),
                               ("auto", None, 0.02)):
         loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint=cp, chunk=chunk,
@@ -127,5 +127,5 @@ def test_auto_checkpoint_picks_the_fastest_option_that_fits(problem):
     def pick(budget_bytes):
         return choose_checkpoint(s.model, s.params, s.state0, s.consts, nbrs, N_STEPS, observe, budget_bytes / gb)[0]
     assert pick(costs["none"]["bytes"]) == "none"
-    assert pick(costs["none"]["bytes"] - 1) == "block"
-    assert pick(costs["block"]["bytes"] - 1) == "nested"
+    assert pick(costs["none"]["bytes"] - 1) == "step"
+    assert pick(costs["step"]["bytes"] - 1) == "nested"
