@@ -173,6 +173,7 @@ def main(argv=None):
     ap.add_argument("--dp-frac", type=float, default=14.0)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--options", default="nested,step,none")
+    ap.add_argument("--horizons", default="100,200,400,800", help="variance: horizons in steps")
     a = ap.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
     if a.what == "plot":
@@ -182,7 +183,7 @@ def main(argv=None):
     elif a.what == "memory":
         memory(a.dp_frac, a.steps, tuple(a.options.split(",")))
     elif a.what == "variance":
-        variance()
+        variance(tuple(int(h) for h in a.horizons.split(",")))
     else:
         run_experiment(a.what, a.set, a.out)
 
