@@ -296,6 +296,13 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
     out["peak_rss_mb"] = _rss_mb()
     if "forward_s" in out and "grad_s" in out:
         out["grad_over_forward"] = out["grad_s"] / out["forward_s"]
+        # the same loss without checkpointing, forward only: the cost of the plain run
+        fp = jax.jit(make_loss(setup, n_steps, loss_of_obs, obs_fn, nbrs=nbrs, checkpoint="none"))
+        fp(theta).block_until_ready()
+        t0 = time.perf_counter()
+        fp(theta).block_until_ready()
+        out["plain_forward_s"] = time.perf_counter() - t0
+        out["grad_over_plain_forward"] = out["grad_s"] / out["plain_forward_s"]
     return out
 
 
