@@ -40,6 +40,14 @@ def pareto(points):
     return idx
 
 
+def mark_pareto(rows):
+    """Set ``pareto=True`` on the rows of the (wall time, error) Pareto front (finite errors only)."""
+    ok = [i for i, r in enumerate(rows) if np.isfinite(r["error"])]
+    for k in pareto([(rows[i]["wall_time_s"], rows[i]["error"]) for i in ok]):
+        rows[ok[k]]["pareto"] = True
+    return rows
+
+
 def convergence_order(rows):
     """Least-squares slope of log(error) against log(dp) over the float64 runs at the smallest dt factor."""
     sel = [r for r in rows if r["dtype"] == "float64" and r["error"] > 0]
@@ -77,14 +85,12 @@ def error_vs_runtime(quick=False, overrides=None, out_dir=None, log=print):
                                          n_steps=0))
                     log(f"{name} dp={dp:.4g} cfl={f} {dtype}: error={rows[-1]['error']:.4g} "
                         f"t={rows[-1]['wall_time_s']:.2f}s")
-        ok = [i for i, r in enumerate(rows) if np.isfinite(r["error"])]
-        front = pareto([(rows[i]["wall_time_s"], rows[i]["error"]) for i in ok])
-        for k in front:
-            rows[ok[k]]["pareto"] = True
         cases[name] = rows
     dem = _dem_rows(quick, log)
     if dem:
         cases["dem_impact"] = dem
+    for rows in cases.values():
+        mark_pareto(rows)
     orders = {k: convergence_order(v) for k, v in cases.items() if k != "dem_impact"}
     best = {}
     for k, rows in cases.items():
@@ -129,15 +135,17 @@ def _write(out_dir, out):
         good = [r for r in rows if np.isfinite(r["error"]) and r["error"] > 0]
         if not good:
             continue
-        ys = {}
+        pts = {}
         for dtype in sorted({r["dtype"] for r in good}):
-            sel = [r for r in good if r["dtype"] == dtype]
-            ys[dtype] = ([r["wall_time_s"] for r in sel], [r["error"] for r in sel])
+            for f in sorted({r["dt_factor"] for r in good}):
+                sel = [r for r in good if r["dtype"] == dtype and r["dt_factor"] == f]
+                if sel:
+                    pts[f"{dtype}, {'dt/t_c' if name == 'dem_impact' else 'CFL'} {f}"] = (
+                        [max(r["wall_time_s"], 1e-4) for r in sel], [r["error"] for r in sel])
         front = sorted([r for r in good if r.get("pareto")], key=lambda r: r["wall_time_s"])
-        if front:
-            ys["Pareto front"] = ([r["wall_time_s"] for r in front], [r["error"] for r in front])
+        ys = {"Pareto front": ([max(r["wall_time_s"], 1e-4) for r in front], [r["error"] for r in front])} if front else {}
         plot_xy(out_dir / f"error_vs_runtime_{name}.png", None, ys, "wall time without compilation (s)",
-                "error", f"{name}: error against run time", loglog=True)
+                "error", f"{name}: error against run time (points: spacings)", loglog=True, extra_points=pts)
 
 
 # ---------------------------------------------------------------------------------------------- stability
