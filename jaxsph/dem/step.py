@@ -146,13 +146,16 @@ def _lookup(hist, hist_j, idx):
 
 
 def _store(h, idx, contact, cap):
-    n = idx.shape[0]
-    rank = jnp.cumsum(contact, axis=1) - 1
-    slot = jnp.where(contact & (rank < cap), rank, cap)
-    rows = jnp.arange(n)[:, None]
-    hj = jnp.full((n, cap + 1), n, jnp.int32).at[rows, slot].set(jnp.where(contact, idx, n).astype(jnp.int32))
-    hh = jnp.zeros((n, cap + 1, h.shape[-1]), h.dtype).at[rows, slot].set(h)
-    return hh[:, :cap], hj[:, :cap]
+    """Compact the active contacts of each row into ``cap`` slots, in neighbour-slot order (gathers only:
+    slot c takes the first neighbour slot whose running contact count reaches c + 1)."""
+    n, k = idx.shape
+    cnt = jnp.cumsum(contact, axis=1, dtype=jnp.int32)
+    c = jnp.arange(1, cap + 1, dtype=jnp.int32)
+    src = jnp.minimum(jnp.sum(cnt[:, :, None] < c[None, None, :], axis=1, dtype=jnp.int32), k - 1)
+    valid = c[None, :] <= cnt[:, -1:]
+    hh = jnp.where(valid[..., None], jnp.take_along_axis(h, src[..., None], axis=1), 0.0)
+    hj = jnp.where(valid, jnp.take_along_axis(idx, src, axis=1), n).astype(jnp.int32)
+    return hh, hj
 
 
 def _rolling(w_rel, fn, rstar, mstar, p):
