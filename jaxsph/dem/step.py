@@ -149,6 +149,8 @@ def _store(h, idx, contact, cap):
     """Compact the active contacts of each row into ``cap`` slots, in neighbour-slot order (gathers only:
     slot c takes the first neighbour slot whose running contact count reaches c + 1)."""
     n, k = idx.shape
+    if k == 0:  # a neighbour list without slots (a lone particle)
+        return jnp.zeros((n, cap, h.shape[-1]), h.dtype), jnp.full((n, cap), n, jnp.int32)
     cnt = jnp.cumsum(contact, axis=1, dtype=jnp.int32)
     c = jnp.arange(1, cap + 1, dtype=jnp.int32)
     src = jnp.minimum(jnp.sum(cnt[:, :, None] < c[None, None, :], axis=1, dtype=jnp.int32), k - 1)
