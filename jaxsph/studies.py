@@ -260,3 +260,23 @@ def _waterfall_rows(quick, log):
 def _dem_stability_rows(quick, log):
     from jaxsph.dem.stability import stability_rows
     return stability_rows(quick, log)
+
+
+def script_main(study, doc: str, default_out, argv=None):
+    """The command line of ``studies/error_vs_runtime.py`` and ``studies/stability.py``: --quick, --out; logs to
+    stderr, the result (truncated) as JSON on stdout."""
+    import argparse
+    import json
+    import sys
+    from pathlib import Path
+
+    from jaxsph.io.atomic import to_jsonable
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="reduced set (a few minutes)")
+    ap.add_argument("--out", default=str(default_out), help="output directory")
+    a = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    res = study(quick=a.quick, out_dir=Path(a.out), log=lambda m: print(m, file=sys.stderr, flush=True))
+    res["study_wall_time_s"] = time.perf_counter() - t0
+    print(json.dumps(to_jsonable(res))[:2000])
+    return res

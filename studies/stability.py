@@ -11,29 +11,13 @@ energy_drift, wall_crossings, dt, outcome, ...}]}.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from jaxsph import studies  # noqa: E402
-from jaxsph.io.atomic import to_jsonable  # noqa: E402
-
-
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="reduced set (a few minutes)")
-    ap.add_argument("--out", default=str(ROOT / "studies" / "results"), help="output directory")
-    a = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    res = studies.stability(quick=a.quick, out_dir=Path(a.out), log=lambda m: print(m, file=sys.stderr, flush=True))
-    res["study_wall_time_s"] = time.perf_counter() - t0
-    print(json.dumps(to_jsonable(res))[:2000])
-
 
 if __name__ == "__main__":
-    main()
+    studies.script_main(studies.stability, __doc__, ROOT / "studies" / "results")
