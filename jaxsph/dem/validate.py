@@ -168,9 +168,12 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
 
 
 def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_steps: int = 200,
-              dtype: str = "float32", contact_law: str = "hertz", skin: float = 0.4) -> dict:
+              dtype: str = "float32", contact_law: str = "hertz", skin: float = None) -> dict:
     """Particle-steps per second of the DEM step (jitted scan of ``n_steps``) on a periodic random packing at
-    solid fraction ~0.45 with random velocities (contacts everywhere), no gravity."""
+    solid fraction ~0.45 with random velocities (contacts everywhere), no gravity.  ``skin`` (in R; default 0.4 in
+    2-D, 0.8 in 3-D: measured 1.11 / 1.92 / 1.22e6 particle-steps/s at 0.4 / 0.8 / 1.2 R in 3-D, the last with
+    44 slots instead of 14)."""
+    skin = (0.4 if dim == 2 else 0.8) if skin is None else skin
     from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, contact_duration, initial_state, make_model
     from jaxsph.neighbors import NeighborSpec
     R = 0.005
