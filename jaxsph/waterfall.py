@@ -227,7 +227,7 @@ def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: 
     return state, obs, h, nbrs
 
 
-def _member_fns(wf: Waterfall, n_steps: int, on_progress: Optional[Callable] = None):
+def _member_fns(wf: Waterfall, n_steps: int, on_progress: Optional[Callable] = None, progress_every: int = 100):
     """primal(H_b, nbrs_b) and with_tangent(H_b, nbrs_b): batched runs from heights H_b (B,)."""
     observe = wf.observer()
 
@@ -235,7 +235,7 @@ def _member_fns(wf: Waterfall, n_steps: int, on_progress: Optional[Callable] = N
         s0 = jax.vmap(wf.initial_state)(Hb)
         p = jax.vmap(wf.params)(Hb)
         _, obs, health, nb_out = batched_rollout(wf.model, observe, p, s0, wf.consts, nbrs, n_steps,
-                                                 on_progress=on_progress)
+                                                 on_progress=on_progress, progress_every=progress_every)
         return obs, health, nb_out.did_buffer_overflow
 
     def with_tangent(Hb, nbrs):
@@ -264,7 +264,7 @@ def _health_list(health):
 
 def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, autodiff: bool = True,
                n_steps: Optional[int] = None, max_regrows: int = 4, shard: Optional[bool] = None,
-               on_progress: Optional[Callable] = None):
+               on_progress: Optional[Callable] = None, progress_every: int = 100):
     """Run the batch (see module doc); returns (raw dict of numpy arrays, Waterfall, timing dict).
 
     ``shard`` (None: when more than one device is present): the heights, the FD heights and their neighbour
@@ -277,7 +277,7 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     cfg = make_config(overrides, height=max(all_h))
     wf = Waterfall(cfg, outside_height=min(all_h))
     n = wf.n_steps if n_steps is None else int(n_steps)
-    primal, with_tangent = _member_fns(wf, n, on_progress)
+    primal, with_tangent = _member_fns(wf, n, on_progress, progress_every)
     B, F = len(heights), len(members_fd)
 
     def batch(hc, hf, nb_c, nb_f):

@@ -72,7 +72,10 @@ def test_sweep_keys_and_batch_equals_single(tmp_path):
     for a, f in zip(r["dE_dH_autodiff"], r["dE_dH_fd"]):
         assert a == pytest.approx(f, rel=0.05, abs=1e-4)
     # the vmapped batch equals separate runs (float32: tolerance 1e-4 relative)
-    raw1, _, _ = sweep_core([0.4], dict(COARSE, t_end=0.006), fd_step=0.0, autodiff=False)
+    ticks = []  # the progress callback fires from inside the compiled batch every progress_every steps
+    raw1, _, _ = sweep_core([0.4], dict(COARSE, t_end=0.006), fd_step=0.0, autodiff=False,
+                            on_progress=lambda k: ticks.append(int(k)), progress_every=5)
+    assert ticks == list(range(5, raw1["n_steps"] + 1, 5)) and len(ticks) >= 2
     e_batch = np.asarray(r["E_mean_smooth"][0])
     assert float(raw1["obs"]["E_zone_smooth"].mean()) == pytest.approx(float(e_batch), rel=1e-4, abs=1e-6)
     assert (tmp_path / "sweep_mean.png").exists() and (tmp_path / "sweep_energy.png").exists()
