@@ -16,7 +16,8 @@ from jaxsph import eos
 from jaxsph.config import override
 from jaxsph.run import simulate
 
-REFERENCE = Path(os.environ.get("JAXSPH_REFERENCE", Path(__file__).resolve().parents[1].parent / "shared" / "reference"))
+# the measured reference data ship with the package (copied from the project's shared/reference, README there)
+REFERENCE = Path(os.environ.get("JAXSPH_REFERENCE", Path(__file__).resolve().parent / "data" / "reference"))
 
 
 def reference_csv(name):

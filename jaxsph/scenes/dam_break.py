@@ -1,6 +1,6 @@
 """2-D dam break in the Martin & Moyce (1952) geometry: a column a wide and n^2 a high (n^2 = 2) released
 against the back wall of a long dry tank.  Front Z = z/a against T = t sqrt(2 g / a)
-(``../shared/reference/martin_moyce_1952_table2_n2_2_front.csv``)."""
+(``jaxsph/data/reference/martin_moyce_1952_table2_n2_2_front.csv``, from the project's shared/reference)."""
 
 from __future__ import annotations
 
