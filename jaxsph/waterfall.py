@@ -186,7 +186,7 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
 # ---------------------------------------------------------------------------------------------- the sweep
 
 def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: int, fatal: int = FATAL_DEFAULT,
-                    on_progress: Optional[Callable] = None, progress_every: int = 100):
+                    on_progress: Optional[Callable] = None, progress_every: int = 100, progress: bool = False):
     """``n_steps`` of B members at once (leading axis B of params_b, state_b, nbrs_b; consts shared).
 
     Like ``jaxsph.run.rollout`` under ``vmap``, except for the neighbour list: under ``vmap`` jax-md's
@@ -264,7 +264,7 @@ def _health_list(health):
 
 def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, autodiff: bool = True,
                n_steps: Optional[int] = None, max_regrows: int = 4, shard: Optional[bool] = None,
-               on_progress: Optional[Callable] = None, progress_every: int = 100):
+               on_progress: Optional[Callable] = None, progress_every: int = 100, progress: bool = False):
     """Run the batch (see module doc); returns (raw dict of numpy arrays, Waterfall, timing dict).
 
     ``shard`` (None: when more than one device is present): the heights, the FD heights and their neighbour
@@ -277,8 +277,19 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     cfg = make_config(overrides, height=max(all_h))
     wf = Waterfall(cfg, outside_height=min(all_h))
     n = wf.n_steps if n_steps is None else int(n_steps)
-    primal, with_tangent = _member_fns(wf, n, on_progress, progress_every)
     B, F = len(heights), len(members_fd)
+    bar = None
+    if progress and on_progress is None:  # a bar over the batch's scans (centre with tangents, FD members)
+        import sys
+
+        from tqdm.auto import tqdm
+        groups = 2 if F else 1
+        bar = tqdm(total=groups * n, unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=1.0,
+                   desc=f"{groups} batched scan{'s' if groups > 1 else ''} of {n} steps")
+
+        def on_progress(k):
+            bar.update(min(progress_every, bar.total - bar.n))
+    primal, with_tangent = _member_fns(wf, n, on_progress, progress_every)
 
     def batch(hc, hf, nb_c, nb_f):
         if autodiff:
@@ -308,6 +319,8 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
         except Exception:  # pragma: no cover - backend without memory analysis
             timing["batch_memory_mb"] = None
         t0 = time.perf_counter()
+        if bar is not None:
+            bar.reset()  # a re-run after a neighbour regrow starts the count again
         out = jax.block_until_ready(comp(hc, hf, nb_c, nb_f))
         timing["wall_time_s"] = time.perf_counter() - t0
         over = bool(np.any(np.asarray(out[3]))) or (F and bool(np.any(np.asarray(out[4][2]))))
@@ -315,7 +328,12 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
             break
         nbrs = nb.grow_batch(fn, pos, wf.spec, nbrs)
     else:
+        if bar is not None:
+            bar.close()
         raise SimulationError(int(Flag.NEIGHBOR_OVERFLOW), n, float("nan"), -1)
+    if bar is not None:
+        bar.update(bar.total - bar.n)  # the last partial interval of each scan
+        bar.close()
     obs_c, dobs_c, h_c, _, res_f = out
     obs_c, dobs_c, h_c = unpad((obs_c, dobs_c, h_c), pad_c)
     res_f = unpad(res_f, pad_f) if F else None
@@ -345,25 +363,11 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
     """All heights and their +-fd_step members in one jit call; dE/dH by jax.jvp and by central differences of
     the time-mean smooth zone energy.  Returns (and writes to out_dir/sweep.json) the result dict.
     ``shard``: split the batch over all devices (see ``sweep_core``); the result records ``n_devices``."""
-    bar = None
     if progress:
         import sys
         print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members in one "
               "jit call", file=sys.stderr, flush=True)
-        wf0 = Waterfall(make_config(overrides, height=max(heights)), outside_height=min(heights))
-        groups = 2 if fd_step else 1  # the centre batch (with tangents) and the FD batch are two scans
-        from tqdm.auto import tqdm
-        bar = tqdm(total=groups * wf0.n_steps, unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=1.0,
-                   desc=f"{groups} batched scan{'s' if groups > 1 else ''} of {wf0.n_steps} steps")
-    tick = None
-    if bar is not None:
-        def tick(k):  # called every progress_every (100) steps of each batched scan
-            bar.update(min(100, bar.total - bar.n))
-    try:
-        raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard, on_progress=tick)
-    finally:
-        if bar is not None:
-            bar.close()
+    raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard, progress=progress)
     cfg = wf.cfg
     o = raw["obs"]
     e_mean = o["E_zone"].mean(-1)

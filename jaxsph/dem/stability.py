@@ -121,8 +121,9 @@ def _mass_ratio(ratio=1000.0):
     Automatic dt from the smallest particle; checked against the rigid-body result for e = 1."""
     from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, choose_dt, contact_duration, initial_state, make_model
     from jaxsph.neighbors import NeighborSpec
-    from jaxsph.scenes.common import Setup, check_dtype
-    check_dtype(type("C", (), {"dtype": "float64"}))  # this case runs in float64
+    from jaxsph import enable_x64
+    from jaxsph.scenes.common import Setup
+    enable_x64()  # this case runs in float64
     E, nu, rho, v = 4.8e10, 0.2, 2800.0, 1.0
     R_big = 0.01
     R_small = R_big / ratio ** (1.0 / 3.0)
