@@ -22,6 +22,11 @@ Building blocks (all pure, so ``jax.grad``, ``jax.value_and_grad``, ``jax.jvp`` 
 - Observables: ``soft_front(setup, temperature)`` (a log-sum-exp surrogate of the non-smooth max(x) front),
   ``pressure_probe(setup, points)`` (kernel-weighted average of the fluid particles' pressures at fixed points).
 - ``make_loss(...)``: a loss(theta) closure over one problem, for grad / jvp / vmap.
+- ``value_and_grad(loss, mode, has_aux)``: the gradient by reverse mode (``jax.value_and_grad``) or by forward
+  mode (one ``jax.jvp`` per parameter, all tangents in one ``vmap``, the primal computed once).  Forward mode
+  stores nothing per step (memory of a plain run, no checkpointing needed) and for a few parameters costs less
+  than the reverse pass; "auto" takes forward mode up to ``FORWARD_MAX_PARAMS`` parameters.  Both give the
+  derivative of the same function (truncation's ``stop_gradient`` included).
 
 Memory (``python -m jaxsph.gradients memory --checkpoint step ...`` measures one option in its own process; the
 study ``studies/calibrate_eos.py memory`` writes the table ``studies/results/gradient_memory.json``).
@@ -229,6 +234,44 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
     return loss
 
 
+GRADIENT_MODES = ("auto", "reverse", "forward")
+# Forward mode up to this many parameters (measured, 10 k particles x 2 000 steps: see the README's gradient table).
+FORWARD_MAX_PARAMS = 4
+
+
+def gradient_mode(mode: str, n_params: int) -> str:
+    """"reverse" or "forward" for ``mode`` in GRADIENT_MODES and ``n_params`` scalar parameters."""
+    if mode not in GRADIENT_MODES:
+        raise ValueError(f"gradient: unknown '{mode}', allowed: {', '.join(GRADIENT_MODES)}")
+    if mode == "auto":
+        return "forward" if n_params <= FORWARD_MAX_PARAMS else "reverse"
+    return mode
+
+
+def value_and_grad(f: Callable, mode: str = "auto", has_aux: bool = False) -> Callable:
+    """Like ``jax.value_and_grad(f, has_aux=has_aux)`` for f(theta: pytree of arrays) -> scalar, with the
+    derivative taken in ``mode``: "reverse", "forward" (d f / d theta_k = jvp of f along the k-th unit vector,
+    all k in one vmap) or "auto" (forward up to ``FORWARD_MAX_PARAMS`` scalars)."""
+    from jax.flatten_util import ravel_pytree
+
+    def vg(theta):
+        flat, unravel = ravel_pytree(theta)
+        if gradient_mode(mode, flat.size) == "reverse":
+            return jax.value_and_grad(f, has_aux=has_aux)(theta)
+
+        def f_flat(x):
+            out = f(unravel(x))
+            return out if has_aux else (out, ())
+
+        def along(t):
+            return jax.jvp(f_flat, (flat,), (t,), has_aux=True)
+
+        val, dval, aux = jax.vmap(along, out_axes=(None, 0, None))(jnp.eye(flat.size, dtype=flat.dtype))
+        grad = unravel(dval.astype(flat.dtype))
+        return ((val, aux) if has_aux else val), grad
+    return vg
+
+
 def central_fd(f: Callable, theta: dict, key: str, rel_step: float = 1e-5):
     """Central finite difference d f / d theta[key] with step rel_step * |theta[key]|."""
     x = float(theta[key])
@@ -245,9 +288,11 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both", dtype: str = "float32") -> dict:
+def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both", dtype: str = "float32",
+              gradient: str = "reverse") -> dict:
     """Forward and gradient time and this process's peak RSS for a dam break with dp = a / dp_frac (run it in a
-    fresh process per option: peak RSS is per process)."""
+    fresh process per option: peak RSS is per process).  ``gradient``: "reverse" (with ``checkpoint``) or
+    "forward" (jvp per parameter; ``checkpoint`` is then ignored: nothing is stored per step)."""
     import time
 
     from jaxsph.config import override
@@ -261,9 +306,11 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
     def loss_of_obs(obs, s):
         return jnp.mean(obs["front"]) + 1e-4 * jnp.mean(obs["pressure"])
 
+    if gradient == "forward":
+        checkpoint = "none"
     loss = make_loss(setup, n_steps, loss_of_obs, obs_fn, nbrs=nbrs, checkpoint=checkpoint)
     theta = {"c0": setup.params.c0, "alpha": setup.params.alpha}
-    out = dict(checkpoint=checkpoint, n_particles=int(setup.state0.pos.shape[0]), n_fluid=setup.meta["n_fluid"],
+    out = dict(gradient=gradient, checkpoint=checkpoint, n_particles=int(setup.state0.pos.shape[0]), n_fluid=setup.meta["n_fluid"],
                n_steps=n_steps, dtype=dtype, neighbor_capacity=int(nbrs.max_occupancy))
     from jaxsph.run import checkpoint_costs, choose_checkpoint, reverse_memory
     cb, sb = reverse_memory(setup.model, setup.params, setup.state0, setup.consts, nbrs, obs_fn)
@@ -284,7 +331,7 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
         out["loss"] = float(v)
         out["rss_after_forward_mb"] = _rss_mb()
     if mode in ("both", "grad"):
-        g = jax.jit(jax.value_and_grad(loss))
+        g = jax.jit(value_and_grad(loss, mode=gradient))
         t0 = time.perf_counter()
         jax.block_until_ready(g(theta))
         out["grad_compile_and_run_s"] = time.perf_counter() - t0
@@ -317,8 +364,9 @@ def _main(argv=None):
     m.add_argument("--steps", type=int, default=2000)
     m.add_argument("--mode", choices=("both", "forward", "grad"), default="both")
     m.add_argument("--dtype", default="float32")
+    m.add_argument("--gradient", choices=("reverse", "forward"), default="reverse")
     a = ap.parse_args(argv)
-    print(json.dumps(benchmark(a.checkpoint, a.dp_frac, a.steps, a.mode, a.dtype)))
+    print(json.dumps(benchmark(a.checkpoint, a.dp_frac, a.steps, a.mode, a.dtype, a.gradient)))
 
 
 if __name__ == "__main__":

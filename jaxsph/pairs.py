@@ -22,11 +22,13 @@ class Pairs(NamedTuple):
     r: jax.Array  # (N, K) safe distance
 
 
-def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array) -> Pairs:
-    """Pair geometry of a Dense neighbour list ``idx`` (N, K) at positions ``pos`` (N, dim)."""
+def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array, rows: slice = slice(None)) -> Pairs:
+    """Pair geometry of a Dense neighbour list ``idx`` (N, K) at positions ``pos`` (N, dim), for the particles
+    ``rows`` (a static slice: a contiguous block of particles, e.g. the fluid ones; default all)."""
     n = pos.shape[0]
+    idx = idx[rows]
     pos_j = pos[jnp.minimum(idx, n - 1)]
-    dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos, pos_j).astype(pos.dtype)  # box may be f64
+    dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos[rows], pos_j).astype(pos.dtype)  # box may be f64
     r2 = jnp.sum(dr * dr, axis=-1)
     mask = (idx < n) & (r2 > 0.0)
     r = jnp.sqrt(jnp.where(mask, r2, 1.0))

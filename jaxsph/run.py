@@ -25,6 +25,11 @@ from jax import lax
 from jaxsph import neighbors as nb
 from jaxsph.flags import Flag, SimulationError
 
+# Capacity growth on a neighbour overflow in ``simulate``: at least this factor (geometric, so the re-run of a
+# chunk cannot loop forever), or the fresh allocation if larger.  Every slot costs ~3 % of a step, and counts
+# past the initial 1.25 x allocation are rare (waterfall: max 31 of 32 to 0.75 s), so it is kept small.
+REGROW_FACTOR = 1.2
+
 FATAL_DEFAULT = int(Flag.NAN | Flag.DENSITY | Flag.TIME_STEP | Flag.LEFT_BOX | Flag.WALL_CROSSING | Flag.PENETRATION)
 
 
@@ -305,7 +310,7 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
         raise_on(carry.health, dt, fatal)
         if bool(carry.overflow):
             regrows += 1
-            grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs, factor=1.5)
+            grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs, factor=REGROW_FACTOR)
             carry = carry._replace(nbrs=grown, overflow=jnp.zeros((), bool))
             continue
         if frame_every and frame_fields is not None and (done % seg == 0 or done == n_steps):

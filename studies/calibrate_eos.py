@@ -87,12 +87,15 @@ def run_experiment(name: str, sets: list, out_stem: str | None = None):
     return res
 
 
-def memory(dp_frac: float, steps: int, options=("nested", "step", "none"), timeout=3000, mem_limit_gb=20.0):
-    """One subprocess per checkpoint option; an option that dies (e.g. out of memory) is recorded as failed."""
+def memory(dp_frac: float, steps: int, options=("forward", "auto", "nested", "step", "none"), timeout=3000,
+           mem_limit_gb=20.0):
+    """One subprocess per checkpoint option ("forward": forward-mode gradient, no checkpointing); an option that
+    dies (e.g. out of memory) is recorded as failed."""
     from jaxsph.io.atomic import write_json
     rows = []
     for cp in options:
-        cmd = [sys.executable, "-m", "jaxsph.gradients", "memory", "--checkpoint", cp, "--dp-frac", str(dp_frac),
+        mode = ["--gradient", "forward", "--checkpoint", "none"] if cp == "forward" else ["--checkpoint", cp]
+        cmd = [sys.executable, "-m", "jaxsph.gradients", "memory", *mode, "--dp-frac", str(dp_frac),
                "--steps", str(steps)]
         t0 = time.perf_counter()
         limit = f"ulimit -v {int(mem_limit_gb * 1024 * 1024)}; " if mem_limit_gb else ""
@@ -103,6 +106,8 @@ def memory(dp_frac: float, steps: int, options=("nested", "step", "none"), timeo
                 row = json.loads(p.stdout.strip().splitlines()[-1])
             else:
                 row = dict(checkpoint=cp, failed=True, returncode=p.returncode, stderr_tail=p.stderr[-600:])
+            if cp == "forward":
+                row["checkpoint"] = "forward"
         except subprocess.TimeoutExpired:
             row = dict(checkpoint=cp, failed=True, reason=f"timeout {timeout} s")
         row["process_wall_s"] = time.perf_counter() - t0
@@ -110,7 +115,7 @@ def memory(dp_frac: float, steps: int, options=("nested", "step", "none"), timeo
         rows.append(row)
         print(json.dumps(row), flush=True)
     out = dict(scene="dam break (Martin & Moyce), float32, loss = mean soft front + pressure probe, grad wrt c0 "
-                     "and alpha", dp_frac=dp_frac, n_steps=steps, cpu="2 cores, no GPU",
+                     "and alpha; 'forward' = forward-mode gradient (2 jvps in one vmap), the others reverse mode", dp_frac=dp_frac, n_steps=steps, cpu="2 cores, no GPU",
                address_space_limit_gb=mem_limit_gb, rows=rows)
     write_json(RESULTS / "gradient_memory.json", out)
     return out
@@ -172,7 +177,7 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="output stem under studies/results (default calibrate_<what>)")
     ap.add_argument("--dp-frac", type=float, default=14.0)
     ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--options", default="nested,step,none")
+    ap.add_argument("--options", default="forward,auto,nested,step,none")
     ap.add_argument("--horizons", default="100,200,400,800", help="variance: horizons in steps")
     a = ap.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -57,6 +57,14 @@ def test_ad_matches_central_fd(problem):
     tangent["c0"] = jnp.ones_like(theta["c0"])
     _, dv = jax.jit(lambda th, t: jax.jvp(f, (th,), (t,)))(theta, tangent)
     assert abs(float(dv) - float(g["c0"])) <= 1e-8 * abs(float(g["c0"]))
+    # G.value_and_grad in forward mode (4 tangents in one vmap, the primal once) = reverse mode, aux included
+    loss_fwd = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint="none", with_aux=True)
+    (vf, (obs_f, health_f, _)), gf = jax.jit(G.value_and_grad(loss_fwd, mode="forward", has_aux=True))(theta)
+    assert G.gradient_mode("auto", len(theta)) == "forward"
+    assert float(vf) == pytest.approx(float(val), rel=1e-12) and int(health_f.step) < 0
+    np.testing.assert_allclose(np.asarray(obs_f["front"]), np.asarray(obs["front"]), rtol=1e-12)
+    for k in theta:
+        assert float(gf[k]) == pytest.approx(float(g[k]), rel=1e-8), k
 
 
 def test_checkpointed_equal_plain_and_truncation(problem):

@@ -153,3 +153,32 @@ def test_memory_of_a_run_does_not_grow_with_steps():
     res = simulate(model, p, s0, c, 400, progress=False, observe=lambda s, p, c: {"ke": jnp.sum(s.vel ** 2)})
     assert res.observables["ke"].shape == (400,)
     assert res.frames == []
+
+
+@pytest.mark.parametrize("overrides,physics", [(dict(), dict()), (dict(wall="repulsive", viscosity="none"), dict()),
+                                               (dict(xsph=True), dict(density="summation")),
+                                               (dict(viscosity="laminar"), dict(no_slip=True))])
+def test_fluid_row_blocks_equal_masked_all_rows(overrides, physics):
+    """The scenes' fluid-first ordering (make_model(..., n_fluid)) evaluates fluid terms on the fluid rows and
+    the wall extrapolation on the wall rows only; it must equal the general masked path on every row."""
+    from jaxsph.config import override
+    from jaxsph.scenes import dam_break
+    s = dam_break.build(override(dam_break.DamBreakConfig(dp=0.05715 / 10), {k: str(v) for k, v in overrides.items()}))
+    ph = Physics(**{**s.model.physics.__dict__, **physics})
+    n_fluid = int(np.asarray(s.consts.is_fluid).sum())
+    blocks = sph_step.make_model(ph, s.model.spec, n_fluid=n_fluid)
+    masked = sph_step.make_model(ph, s.model.spec)
+    fn = nb.make(s.model.spec)
+    nbrs = nb.allocate(fn, s.state0.pos, s.model.spec, extra_capacity=4)
+    rng = np.random.default_rng(0)
+    fl = np.asarray(s.consts.is_fluid)[:, None]
+    s0 = s.state0._replace(vel=jnp.asarray(np.where(fl, rng.normal(0, 0.3, s.state0.pos.shape), 0.0), jnp.float32))
+    if ph.density == "summation":
+        s0 = s0._replace(rho=None)
+    ra, rb = (jax.jit(m.rates)(s0, nbrs, s.params, s.consts) for m in (blocks, masked))
+    for a, b in zip(ra, rb):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=1e-5 * float(np.abs(b).max()))
+    fa, fb = (jax.jit(lambda st, m=m: rollout(m, s.params, st, s.consts, nbrs, 100)[0])(s0) for m in (blocks, masked))
+    np.testing.assert_allclose(np.asarray(fa.pos), np.asarray(fb.pos), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(fa.vel), np.asarray(fb.vel), rtol=0, atol=1e-4)
+    assert np.abs(np.asarray(fa.pos) - np.asarray(s0.pos)).max() > 1e-4  # something did move

@@ -56,7 +56,7 @@ def build(cfg: DamBreakConfig) -> Setup:
     def outside(x):
         return (x[:, 0] < lo[0]) | (x[:, 1] < lo[1]) | (x[:, 0] > hi[0])
 
-    model = make_model(ph, spec, outside)
+    model = make_model(ph, spec, outside, n_fluid=len(fluid))
     state = State(pos, np.zeros_like(pos), rho if ph.density == "continuity" else None)
     consts = Consts(is_fluid, normal_all(is_fluid, normal) if ph.wall == "repulsive" else None)
     state, consts, p = cast_state(state, consts, p, cfg.dtype)

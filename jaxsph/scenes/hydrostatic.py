@@ -57,7 +57,7 @@ def build(cfg: HydrostaticConfig) -> Setup:
     def outside(x):
         return jnp.any(x < jnp.asarray(lo, x.dtype), -1) | (x[:, 0] > hi[0])
 
-    model = make_model(ph, spec, outside)
+    model = make_model(ph, spec, outside, n_fluid=len(fluid))
     state = State(pos, np.zeros_like(pos), rho if ph.density == "continuity" else None)
     consts = Consts(is_fluid, normal_all(is_fluid, normal) if ph.wall == "repulsive" else None)
     state, consts, p = cast_state(state, consts, p, cfg.dtype)

@@ -64,7 +64,7 @@ def build(cfg: PoiseuilleConfig) -> Setup:
     def outside(x):
         return (x[:, 1] < y_lo) | (x[:, 1] > y_hi)
 
-    model = make_model(ph, spec, outside)
+    model = make_model(ph, spec, outside, n_fluid=len(fluid))
     state = State(pos, np.zeros_like(pos), np.full(len(pos), cfg.rho0))
     consts = Consts(is_fluid)
     state, consts, p = cast_state(state, consts, p, cfg.dtype)

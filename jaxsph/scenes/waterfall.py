@@ -210,7 +210,8 @@ class Waterfall:
         self.dtype = jnp.dtype(cfg.dtype)
         self.spec = NeighborSpec(box=self.layout.box, cutoff=self.physics.cutoff, skin=0.3 * cfg.dp)
         self.model = make_model(self.physics, self.spec,
-                                self.make_outside(cfg.height if outside_height is None else outside_height))
+                                self.make_outside(cfg.height if outside_height is None else outside_height),
+                                n_fluid=self.layout.n_fluid)
         self.mass = cfg.rho0 * cfg.dp ** 2
         is_fluid = np.arange(self.layout.n) < self.layout.n_fluid
         _, normal = self.layout.walls_physical(0.0)

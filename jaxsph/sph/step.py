@@ -39,19 +39,41 @@ class Model(NamedTuple):
     kind: str = "sph"
 
 
-def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable] = None) -> Model:
-    """Build the step for ``physics``; ``outside(pos) -> (N,) bool`` marks fluid positions inside walls."""
+def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable] = None,
+               n_fluid: Optional[int] = None) -> Model:
+    """Build the step for ``physics``; ``outside(pos) -> (N,) bool`` marks fluid positions inside walls.
+
+    ``n_fluid``: the particles are ordered fluid first (``consts.is_fluid == arange(N) < n_fluid``, as every
+    scene builds them); the fluid terms are then evaluated on the fluid rows of the neighbour list only and the
+    wall extrapolation on the wall rows only.  ``None`` evaluates every term on every row and masks (any order).
+    """
     ph = physics
     kern = get_kernel(ph.kernel)
     h, dim, dp = ph.h, ph.dim, ph.dp
     disp = displacement_fn(spec)
     _, shift = space.periodic(jnp.asarray(spec.box)) if spec.periodic else space.free()
+    split = n_fluid is not None
+    F = slice(0, n_fluid) if split else slice(None)  # rows that carry fluid terms
+    W = slice(n_fluid, None) if split else slice(None)  # rows that carry wall terms
+
+    def on_all(x_f, fluid):
+        """Values on the rows F -> all particles, zero on the walls."""
+        if split:
+            return jnp.concatenate([x_f, jnp.zeros((fluid.shape[0] - n_fluid,) + x_f.shape[1:], x_f.dtype)])
+        return jnp.where(fluid.reshape(fluid.shape + (1,) * (x_f.ndim - 1)), x_f, 0.0)
+
+    def with_walls(x, x_w, fluid):
+        """x with the wall entries replaced by x_w (values on the rows W)."""
+        if split:
+            return jnp.concatenate([x[:n_fluid], x_w.astype(x.dtype)])
+        return jnp.where(fluid.reshape(fluid.shape + (1,) * (x.ndim - 1)), x, x_w)
 
     def forces(state: State, nbrs, p, consts: Consts):
-        """Accelerations a (m/s^2), current P and rho, and the pair context reused by the density rate."""
+        """Accelerations a (m/s^2), current P and rho, and the pair context (fluid rows) reused by the
+        density rate and XSPH."""
         fluid = consts.is_fluid
         mass = p.rho0 * dp**dim
-        pairs = neighbor_pairs(disp, state.pos, nbrs.idx)
+        pairs = neighbor_pairs(disp, state.pos, nbrs.idx, F)
         fluid_j = gather_j(fluid, pairs)
         w = kern.w(pairs.r, h, dim)
         grad_w = (kern.dw(pairs.r, h, dim) / pairs.r)[..., None] * pairs.dr
@@ -60,6 +82,8 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         if ph.density == "summation":
             _traced("summation_density")
             rho = mass * (neighbor_sum(w, sph_mask) + kern.w(jnp.zeros((), w.dtype), h, dim))
+            if split:  # walls: rho0 (dummy walls replace it below; other walls take no part in the sums)
+                rho = jnp.concatenate([rho, jnp.full((fluid.shape[0] - n_fluid,), p.rho0, rho.dtype)])
         else:
             rho = state.rho
         prs = eos.pressure(ph.eos, rho, p)
@@ -68,17 +92,22 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         vv_j = v_j
         if ph.wall == "dummy":
             _traced("dummy_wall")
-            sums = (neighbor_sum(a, pairs.mask) for a in walls.extrapolation_pair(
-                pairs.dr, w, p_j, rho_j, v_j, fluid_j))
-            pw, vw = walls.dummy_wall_values(tuple(sums), p, fluid)
-            prs = jnp.where(fluid, prs, pw)
-            rho = jnp.where(fluid, rho, eos.density(ph.eos, pw, p))
+            if split:
+                wp = neighbor_pairs(disp, state.pos, nbrs.idx, W)
+                wf_j, w_w = gather_j(fluid, wp), kern.w(wp.r, h, dim)
+                pw_j, rw_j, vw_j = gather_j((prs, rho, vel), wp)
+            else:
+                wp, wf_j, w_w, pw_j, rw_j, vw_j = pairs, fluid_j, w, p_j, rho_j, v_j
+            sums = (neighbor_sum(a, wp.mask) for a in walls.extrapolation_pair(wp.dr, w_w, pw_j, rw_j, vw_j, wf_j))
+            pw, vw = walls.dummy_wall_values(tuple(sums), p)
+            prs = with_walls(prs, pw, fluid)
+            rho = with_walls(rho, eos.density(ph.eos, pw, p), fluid)
             rho_j, p_j = gather_j((rho, prs), pairs)  # walls now carry their extrapolated values
             if ph.no_slip:
-                vv_j = gather_j(jnp.where(fluid[:, None], vel, vw), pairs)
+                vv_j = gather_j(with_walls(vel, vw, fluid), pairs)
 
-        rho_i, p_i = rho[:, None], prs[:, None]
-        v_i = vel[:, None]
+        rho_i, p_i = rho[F][:, None], prs[F][:, None]
+        v_i = vel[F][:, None]
         acc = neighbor_sum(momentum.pressure_pair(grad_w, p_i, p_j, rho_i, rho_j, mass), sph_mask)
         if ph.viscosity == "artificial":
             _traced("artificial_viscosity")
@@ -96,19 +125,19 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
             acc = acc.at[:, -1].add(-p.g)
         if ph.body:
             acc = acc.at[:, 0].add(p.body)
-        acc = jnp.where(fluid[:, None], acc, 0.0)
-        return acc, prs, rho, (pairs, grad_w, w, fluid_j, sph_mask, rho_j)
+        return on_all(acc, fluid), prs, rho, (pairs, grad_w, w, fluid_j, sph_mask, rho_j)
 
     def density_rate(rho, vel, v_j, p, fluid, ctx):
         """Continuity (+ diffusion) with the given velocities (v_j: gathered), on the pairs of ``forces``."""
         pairs, grad_w, _, fluid_j, sph_mask, rho_j = ctx
         mass = p.rho0 * dp**dim
-        drho = neighbor_sum(density.continuity_pair(grad_w, vel[:, None], v_j, mass), sph_mask)
+        drho = neighbor_sum(density.continuity_pair(grad_w, vel[F][:, None], v_j, mass), sph_mask)
         if ph.density_diffusion:
             _traced("density_diffusion")
-            drho = drho + neighbor_sum(density.diffusion_pair(pairs.dr, pairs.r[..., None], grad_w, rho[:, None], rho_j,
-                                                       mass, p, h), pairs.mask & fluid_j)
-        return jnp.where(fluid, drho, 0.0)
+            drho = drho + neighbor_sum(density.diffusion_pair(pairs.dr, pairs.r[..., None], grad_w,
+                                                              rho[F][:, None], rho_j, mass, p, h),
+                                       pairs.mask & fluid_j)
+        return on_all(drho, fluid)
 
     def rates(state: State, nbrs, p, consts: Consts):
         """(a, drho/dt, P, rho) at the state's positions and velocities (diagnostics and tests)."""
@@ -126,13 +155,17 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         pairs, _, w, fluid_j, _, rho_j = ctx
         vel = jnp.where(fluid[:, None], state.vel + p.dt * acc, state.vel)
         v_j = gather_j(vel, pairs)
-        drift = vel
+        drift = vel[F]
         if ph.xsph:
             _traced("xsph")
             mass = p.rho0 * dp**dim
-            drift = vel + neighbor_sum(xsph.xsph_pair(w, vel[:, None], v_j, rho_now[:, None], rho_j, mass, p.eps_xsph),
-                                pairs.mask & fluid_j)
-        pos = jnp.where(fluid[:, None], shift(state.pos, p.dt * drift).astype(state.pos.dtype), state.pos)
+            drift = drift + neighbor_sum(xsph.xsph_pair(w, vel[F][:, None], v_j, rho_now[F][:, None], rho_j, mass,
+                                                        p.eps_xsph), pairs.mask & fluid_j)
+        moved = shift(state.pos[F], p.dt * drift).astype(state.pos.dtype)
+        if split:
+            pos = jnp.concatenate([moved, state.pos[n_fluid:]])
+        else:
+            pos = jnp.where(fluid[:, None], moved, state.pos)
         vel = vel.astype(state.vel.dtype)  # keep the carried dtypes when jax_enable_x64 is on
         if ph.density == "summation":
             return State(pos, vel, None)

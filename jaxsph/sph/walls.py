@@ -18,8 +18,8 @@ def extrapolation_pair(dr, w, pj, rho_j, vj, fluid_j):
     return wf, wf * pj, (wf * rho_j)[..., None] * dr, wf[..., None] * vj
 
 
-def dummy_wall_values(sums, p, is_fluid):
-    """Wall pressure (Pa) and velocity (m/s) from the extrapolation sums; fluid entries are unused."""
+def dummy_wall_values(sums, p):
+    """Wall pressure (Pa) and velocity (m/s) from the extrapolation sums (entries of fluid rows are unused)."""
     sw, spw, srw, svw = sums
     has = sw > 1e-12
     pw = jnp.where(has, (spw - p.g * srw[:, -1]) / jnp.where(has, sw, 1.0), p.p_atm)
