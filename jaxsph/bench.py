@@ -65,20 +65,27 @@ def bench_vmap(n_target=10_000, batches=(1, 4, 16), steps=100):
     return rows
 
 
-def bench_grad(n_target=2_500, steps=500, checkpoint="step"):
-    """Time of jax.value_and_grad (w.r.t. c0) of a whole run over the forward time."""
+def bench_grad(n_target=2_500, steps=500, checkpoint="step", gradient="reverse"):
+    """Time of the gradient (w.r.t. c0) of a whole run over the forward time: reverse mode with ``checkpoint``
+    or forward mode (``gradient="forward"``: one jvp, nothing stored per step)."""
     from jaxsph import neighbors as nb
+    from jaxsph.gradients import value_and_grad
     from jaxsph.run import rollout
     s = _dam_break(n_target)
     fn = nb.make(s.model.spec)
     nbrs = nb.grow(fn, s.state0.pos, s.model.spec, nb.allocate(fn, s.state0.pos, s.model.spec), factor=1.3)
+    cp = "none" if gradient == "forward" else checkpoint
 
     def loss(c0):
-        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps, checkpoint=checkpoint)[0]
+        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps, checkpoint=cp)[0]
         return (st.pos[:, 0] ** 2).mean()
 
-    fwd = jax.jit(loss)
-    vg = jax.jit(jax.value_and_grad(loss))
+    def plain(c0):
+        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps)[0]
+        return (st.pos[:, 0] ** 2).mean()
+
+    fwd = jax.jit(plain)
+    vg = jax.jit(value_and_grad(loss, mode=gradient))
     c0 = s.params.c0
     out = {}
     for name, f in (("forward", fwd), ("grad", vg)):
@@ -86,14 +93,60 @@ def bench_grad(n_target=2_500, steps=500, checkpoint="step"):
         t0 = time.perf_counter()
         jax.block_until_ready(f(c0))
         out[name] = time.perf_counter() - t0
-    return dict(n_particles=int(s.state0.pos.shape[0]), n_steps=steps, checkpoint=checkpoint,
-                forward_s=out["forward"], grad_s=out["grad"], grad_over_forward=out["grad"] / out["forward"])
+    return dict(n_particles=int(s.state0.pos.shape[0]), n_steps=steps, gradient=gradient,
+                checkpoint=cp, forward_s=out["forward"], grad_s=out["grad"],
+                grad_over_forward=out["grad"] / out["forward"])
+
+
+def bench_sph_3d(n_target=30_000, steps=100, dtype="float32"):
+    """3-D SPH step throughput: a periodic cube of fluid (continuity, Tait, artificial viscosity, delta-SPH,
+    no walls, no gravity) with random velocities of 5 % of c0; particle-steps/s without compilation."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxsph import neighbors as nb
+    from jaxsph.params import SPHParams
+    from jaxsph.run import rollout
+    from jaxsph.scenes import geometry
+    from jaxsph.sph.physics import Physics
+    from jaxsph.sph.state import Consts, State
+    from jaxsph.sph.step import make_model
+    side = int(round(n_target ** (1.0 / 3.0)))
+    dp = 0.01
+    ph = Physics(dim=3, dp=dp, wall=None, gravity=False, viscosity="artificial", density_diffusion=True)
+    pos = geometry.lattice([0.0] * 3, [side * dp] * 3, dp)
+    rng = np.random.default_rng(0)
+    c0 = 10.0
+    vel = rng.normal(0.0, 0.05 * c0, pos.shape)
+    spec = nb.NeighborSpec(box=(side * dp,) * 3, cutoff=ph.cutoff, skin=0.3 * dp, periodic=True)
+    model = make_model(ph, spec, n_fluid=len(pos))
+    dt_ = jnp.dtype(dtype)
+    st = State(jnp.asarray(pos, dt_), jnp.asarray(vel, dt_), jnp.full(len(pos), 1000.0, dt_))
+    p = SPHParams(c0=c0, dt=0.3 * ph.h / (1.2 * c0), alpha=0.05).astype(dt_)
+    c = Consts(jnp.ones(len(pos), bool))
+    fn = nb.make(spec)
+    nbrs = nb.grow(fn, st.pos, spec, nb.allocate(fn, st.pos, spec), factor=1.2)
+    t0 = time.perf_counter()
+    f = jax.jit(lambda s_, n_: rollout(model, p, s_, c, n_, steps)[0::3]).lower(st, nbrs).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(f(st, nbrs))
+    t0 = time.perf_counter()
+    out, nb_out = jax.block_until_ready(f(st, nbrs))
+    wall = time.perf_counter() - t0
+    return dict(n_particles=len(pos), n_steps=steps, particle_steps_per_s=len(pos) * steps / wall,
+                step_ms=1e3 * wall / steps, compile_time_s=compile_s, neighbour_capacity=int(nbrs.max_occupancy),
+                overflow=bool(np.any(np.asarray(nb_out.did_buffer_overflow))), dtype=dtype,
+                peak_rss_mb=peak_rss_mb())
 
 
 def bench(overrides=None, quick=False):
+    """The issue-8 suite: SPH 2-D dam break at ~2.5/10/40/160 k particles, DEM 2-D at the same sizes, vmap
+    batches of 1/4/16 sound speeds at 10 k, the gradient of a 500-step run over its forward time (reverse mode
+    with per-step checkpointing and forward mode), 3-D SPH at ~30 k and 3-D DEM at 10 k.  ``quick``: 10 k only,
+    shorter runs."""
     t0 = time.perf_counter()
     out = {"device": str(jax.devices()[0]), "sph_2d": []}
-    sizes = (10_000,) if quick else (2_500, 10_000, 40_000)
+    sizes = (10_000,) if quick else (2_500, 10_000, 40_000, 160_000)
     for n in sizes:
         out["sph_2d"].append(bench_sph_dam_break(n, steps=200 if quick else 400, overrides=overrides))
     main = [r for r in out["sph_2d"] if abs(r["n_particles"] - 10_000) < 3_000][0]
@@ -101,12 +154,15 @@ def bench(overrides=None, quick=False):
     out["compile_time_s"] = main["compile_time_s"]
     out["peak_rss_mb"] = peak_rss_mb()
     out["vmap"] = bench_vmap(10_000, (1, 4) if quick else (1, 4, 16), steps=50 if quick else 100)
-    g = bench_grad(2_500, 100 if quick else 500)
-    out["grad"] = g
-    out["grad_over_forward"] = g["grad_over_forward"]
+    steps = 100 if quick else 500
+    out["grad"] = [bench_grad(2_500, steps, gradient="reverse"), bench_grad(2_500, steps, gradient="forward")]
+    best = min(out["grad"], key=lambda r: r["grad_over_forward"])
+    out["grad_over_forward"] = best["grad_over_forward"]
+    out["grad_best"] = best["gradient"]
     from jaxsph.dem.validate import bench_dem
-    out["dem_2d"] = [bench_dem(10_000, friction=False, dim=2), bench_dem(10_000, friction=True, dim=2)]
+    out["dem_2d"] = [bench_dem(n, friction=False, dim=2) for n in sizes] + [bench_dem(10_000, friction=True, dim=2)]
     if not quick:
         out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3)]
+        out["sph_3d"] = [bench_sph_3d(30_000)]
     out["wall_time_s"] = time.perf_counter() - t0
     return out

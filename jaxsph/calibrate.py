@@ -78,6 +78,8 @@ class CalibrationConfig:
     smooth_T: float = setting(0.2, "-", 0.0, None, "Buchner: moving average of the simulated P over T",
                               lo_open=False)
     front_temperature: Optional[float] = setting(None, "m", 0.0, None, "soft-max front temperature (auto: dp)")
+    gradient: str = setting("auto", choices=G.GRADIENT_MODES,
+                            doc="auto: forward mode (a jvp) for one fitted constant, else reverse mode")
     checkpoint: str = setting("auto", choices=G.CHECKPOINTS, doc="reverse-mode memory option")
     truncate: Optional[int] = setting(None, "steps", 0, None, "truncate the backward pass after K steps")
     dtype: str = setting("float64", choices=("float32", "float64"), doc="floating point precision")
@@ -330,12 +332,15 @@ def make_problem(cfg: CalibrationConfig):
                         pressure_rel_rms=float(np.sqrt(np.mean((pr - Pr) ** 2)) / np.sqrt(np.mean(Pr ** 2))))
         obs_t, obs_ref = Tr, {"Buchner P": Pr}
 
-    loss = G.make_loss(setup, n_steps, loss_of_obs, observe, nbrs=nbrs, checkpoint=cfg.checkpoint,
-                       truncate=cfg.truncate, with_aux=True)
-    vg = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    mode = G.gradient_mode(cfg.gradient, len(names))
+    loss = G.make_loss(setup, n_steps, loss_of_obs, observe, nbrs=nbrs,
+                       checkpoint="none" if mode == "forward" else cfg.checkpoint, truncate=cfg.truncate,
+                       with_aux=True)
+    fixed = {k: jnp.asarray(v, fdtype) for k, v in start.items() if k not in names}
+    vg = jax.jit(G.value_and_grad(lambda th: loss({**fixed, **th}), mode=mode, has_aux=True))
 
     def value_and_grad(x):
-        th = {k: jnp.asarray(v, fdtype) for k, v in params_of(x).items()}
+        th = {k: jnp.asarray(v, fdtype) for k, v in params_of(x).items() if k in names}
         (val, (_, health, ovf)), g = vg(th)
         ok = int(health.step) < 0 and not bool(ovf)
         return float(val), {k: float(g[k]) for k in x}, ok
@@ -361,7 +366,8 @@ def calibrate(cfg: CalibrationConfig, progress: bool = True) -> dict:
     t0 = time.perf_counter()
     if progress:
         print(f"calibrate {cfg.experiment}: fit {', '.join(names)}; {int(setup.state0.pos.shape[0])} particles, "
-              f"{n_steps} steps of dt = {dt:.3g} s, checkpoint {cfg.checkpoint}", flush=True)
+              f"{n_steps} steps of dt = {dt:.3g} s, gradient {G.gradient_mode(cfg.gradient, len(names))}, "
+              f"checkpoint {cfg.checkpoint}", flush=True)
     hist = fit_adam(value_and_grad, {k: start[k] for k in names}, cfg.iterations, cfg.learning_rate,
                     cfg.lr_final, cfg.clip, lower, upper, cfg.max_bad_steps, progress)
     recovered = params_of(hist["best"])
@@ -369,6 +375,7 @@ def calibrate(cfg: CalibrationConfig, progress: bool = True) -> dict:
     init_obs, _, _ = simulate_obs(params_of({k: start[k] for k in names}))
 
     out = dict(experiment=cfg.experiment, fit=list(names), config=to_dict(cfg),
+               gradient=G.gradient_mode(cfg.gradient, len(names)),
                true={k: true[k] for k in names} if true else None,
                initial={k: start[k] for k in names}, recovered={k: recovered[k] for k in names},
                fixed={k: start[k] for k in CONSTANTS if k not in names},

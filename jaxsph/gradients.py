@@ -24,8 +24,8 @@ Building blocks (all pure, so ``jax.grad``, ``jax.value_and_grad``, ``jax.jvp`` 
 - ``make_loss(...)``: a loss(theta) closure over one problem, for grad / jvp / vmap.
 - ``value_and_grad(loss, mode, has_aux)``: the gradient by reverse mode (``jax.value_and_grad``) or by forward
   mode (one ``jax.jvp`` per parameter, all tangents in one ``vmap``, the primal computed once).  Forward mode
-  stores nothing per step (memory of a plain run, no checkpointing needed) and for a few parameters costs less
-  than the reverse pass; "auto" takes forward mode up to ``FORWARD_MAX_PARAMS`` parameters.  Both give the
+  stores nothing per step (memory of a plain run, no checkpointing needed) but costs ~2.5 forward runs per
+  parameter; "auto" takes forward mode up to ``FORWARD_MAX_PARAMS`` parameters.  Both give the
   derivative of the same function (truncation's ``stop_gradient`` included).
 
 Memory (``python -m jaxsph.gradients memory --checkpoint step ...`` measures one option in its own process; the
@@ -235,8 +235,10 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
 
 
 GRADIENT_MODES = ("auto", "reverse", "forward")
-# Forward mode up to this many parameters (measured, 10 k particles x 2 000 steps: see the README's gradient table).
-FORWARD_MAX_PARAMS = 4
+# "auto" takes forward mode up to this many parameters.  Measured (10 k particles x 2 000 steps, README's gradient
+# table): each tangent costs about 2.5 forward runs, so two tangents (6.0x the forward) already lose to reverse mode
+# with per-step checkpointing (4.9x); one tangent wins.
+FORWARD_MAX_PARAMS = 1
 
 
 def gradient_mode(mode: str, n_params: int) -> str:
@@ -289,7 +291,7 @@ def _rss_mb() -> float:
 
 
 def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both", dtype: str = "float32",
-              gradient: str = "reverse") -> dict:
+              gradient: str = "reverse", params: tuple = ("c0", "alpha"), repeats: int = 1) -> dict:
     """Forward and gradient time and this process's peak RSS for a dam break with dp = a / dp_frac (run it in a
     fresh process per option: peak RSS is per process).  ``gradient``: "reverse" (with ``checkpoint``) or
     "forward" (jvp per parameter; ``checkpoint`` is then ignored: nothing is stored per step)."""
@@ -309,8 +311,8 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
     if gradient == "forward":
         checkpoint = "none"
     loss = make_loss(setup, n_steps, loss_of_obs, obs_fn, nbrs=nbrs, checkpoint=checkpoint)
-    theta = {"c0": setup.params.c0, "alpha": setup.params.alpha}
-    out = dict(gradient=gradient, checkpoint=checkpoint, n_particles=int(setup.state0.pos.shape[0]), n_fluid=setup.meta["n_fluid"],
+    theta = {k: getattr(setup.params, k) for k in params}
+    out = dict(gradient=gradient, params=list(params), checkpoint=checkpoint, n_particles=int(setup.state0.pos.shape[0]), n_fluid=setup.meta["n_fluid"],
                n_steps=n_steps, dtype=dtype, neighbor_capacity=int(nbrs.max_occupancy))
     from jaxsph.run import checkpoint_costs, choose_checkpoint, reverse_memory
     cb, sb = reverse_memory(setup.model, setup.params, setup.state0, setup.consts, nbrs, obs_fn)
@@ -325,9 +327,12 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
         t0 = time.perf_counter()
         f(theta).block_until_ready()
         out["forward_compile_and_run_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        v = f(theta).block_until_ready()
-        out["forward_s"] = time.perf_counter() - t0
+        ts = []
+        for _ in range(repeats):  # the fastest of a few: run times of one program vary by +-25 % here
+            t0 = time.perf_counter()
+            v = f(theta).block_until_ready()
+            ts.append(time.perf_counter() - t0)
+        out["forward_s"] = min(ts)
         out["loss"] = float(v)
         out["rss_after_forward_mb"] = _rss_mb()
     if mode in ("both", "grad"):
@@ -335,9 +340,12 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
         t0 = time.perf_counter()
         jax.block_until_ready(g(theta))
         out["grad_compile_and_run_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        v, gr = jax.block_until_ready(g(theta))
-        out["grad_s"] = time.perf_counter() - t0
+        ts = []
+        for _ in range(max(1, repeats - 1)):
+            t0 = time.perf_counter()
+            v, gr = jax.block_until_ready(g(theta))
+            ts.append(time.perf_counter() - t0)
+        out["grad_s"] = min(ts)
         out["grad"] = {k: float(x) for k, x in gr.items()}
     out["rss_start_mb"] = rss0
     out["peak_rss_mb"] = _rss_mb()
@@ -346,9 +354,12 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
         # the same loss without checkpointing, forward only: the cost of the plain run
         fp = jax.jit(make_loss(setup, n_steps, loss_of_obs, obs_fn, nbrs=nbrs, checkpoint="none"))
         fp(theta).block_until_ready()
-        t0 = time.perf_counter()
-        fp(theta).block_until_ready()
-        out["plain_forward_s"] = time.perf_counter() - t0
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fp(theta).block_until_ready()
+            ts.append(time.perf_counter() - t0)
+        out["plain_forward_s"] = min(ts)
         out["grad_over_plain_forward"] = out["grad_s"] / out["plain_forward_s"]
     return out
 
@@ -365,8 +376,11 @@ def _main(argv=None):
     m.add_argument("--mode", choices=("both", "forward", "grad"), default="both")
     m.add_argument("--dtype", default="float32")
     m.add_argument("--gradient", choices=("reverse", "forward"), default="reverse")
+    m.add_argument("--params", default="c0,alpha", help="comma-separated SPHParams fields to differentiate")
+    m.add_argument("--repeats", type=int, default=1, help="timed runs (the fastest is reported; gradient: one fewer)")
     a = ap.parse_args(argv)
-    print(json.dumps(benchmark(a.checkpoint, a.dp_frac, a.steps, a.mode, a.dtype, a.gradient)))
+    print(json.dumps(benchmark(a.checkpoint, a.dp_frac, a.steps, a.mode, a.dtype, a.gradient,
+                               tuple(a.params.split(",")), a.repeats)))
 
 
 if __name__ == "__main__":

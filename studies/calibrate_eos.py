@@ -88,7 +88,7 @@ def run_experiment(name: str, sets: list, out_stem: str | None = None):
 
 
 def memory(dp_frac: float, steps: int, options=("forward", "auto", "nested", "step", "none"), timeout=3000,
-           mem_limit_gb=20.0):
+           mem_limit_gb=20.0, params="c0,alpha", repeats=3):
     """One subprocess per checkpoint option ("forward": forward-mode gradient, no checkpointing); an option that
     dies (e.g. out of memory) is recorded as failed."""
     from jaxsph.io.atomic import write_json
@@ -96,7 +96,7 @@ def memory(dp_frac: float, steps: int, options=("forward", "auto", "nested", "st
     for cp in options:
         mode = ["--gradient", "forward", "--checkpoint", "none"] if cp == "forward" else ["--checkpoint", cp]
         cmd = [sys.executable, "-m", "jaxsph.gradients", "memory", *mode, "--dp-frac", str(dp_frac),
-               "--steps", str(steps)]
+               "--steps", str(steps), "--params", params, "--repeats", str(repeats)]
         t0 = time.perf_counter()
         limit = f"ulimit -v {int(mem_limit_gb * 1024 * 1024)}; " if mem_limit_gb else ""
         try:
@@ -117,7 +117,10 @@ def memory(dp_frac: float, steps: int, options=("forward", "auto", "nested", "st
     out = dict(scene="dam break (Martin & Moyce), float32, loss = mean soft front + pressure probe, grad wrt c0 "
                      "and alpha; 'forward' = forward-mode gradient (2 jvps in one vmap), the others reverse mode", dp_frac=dp_frac, n_steps=steps, cpu="2 cores, no GPU",
                address_space_limit_gb=mem_limit_gb, rows=rows)
-    write_json(RESULTS / "gradient_memory.json", out)
+    out["params"] = params.split(",")
+    out["timing"] = f"fastest of {repeats} forward and {max(1, repeats - 1)} gradient runs per process"
+    write_json(RESULTS / ("gradient_memory.json" if params == "c0,alpha" else
+                          f"gradient_memory_{params.replace(',', '_')}.json"), out)
     return out
 
 
@@ -178,6 +181,8 @@ def main(argv=None):
     ap.add_argument("--dp-frac", type=float, default=14.0)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--options", default="forward,auto,nested,step,none")
+    ap.add_argument("--params", default="c0,alpha", help="memory: the SPHParams fields differentiated")
+    ap.add_argument("--repeats", type=int, default=3, help="memory: timed forward runs (fastest reported)")
     ap.add_argument("--horizons", default="100,200,400,800", help="variance: horizons in steps")
     a = ap.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -186,7 +191,7 @@ def main(argv=None):
         for p in plots(res, Path(a.path).stem):
             print("wrote", p)
     elif a.what == "memory":
-        memory(a.dp_frac, a.steps, tuple(a.options.split(",")))
+        memory(a.dp_frac, a.steps, tuple(a.options.split(",")), params=a.params, repeats=a.repeats)
     elif a.what == "variance":
         variance(tuple(int(h) for h in a.horizons.split(",")))
     else:

@@ -6,6 +6,8 @@ setting at the paper heights and the AD-vs-FD agreement against run length.
 
     .venv/bin/python studies/waterfall_height.py                 # paper resolution dp = 0.00625 m (hours on 2 cores)
     .venv/bin/python studies/waterfall_height.py --dp 0.025      # the committed coarse results
+    .venv/bin/python studies/waterfall_height.py --heights 0.35,0.45,0.55 --fd-step 0 --no-ad --no-seed \
+        --lengths '' --name waterfall_height_paper                # the paper's three heights at its resolution
 
 Writes studies/results/waterfall_height.json and studies/results/waterfall_height_<part>/ (sweep.json,
 sweep_energy.png = 001 fig. 12, sweep_mean.png = 001 fig. 13).
@@ -36,6 +38,9 @@ def main(argv=None):
     ap.add_argument("--fd-step", type=float, default=0.01, help="central finite-difference step (m)")
     ap.add_argument("--no-seed", action="store_true", help="skip the seed-faithful sweep")
     ap.add_argument("--lengths", default="0.2,0.5,1.0", help="run lengths (s) for the AD-vs-FD study ('' skips)")
+    ap.add_argument("--heights", default="", help="comma-separated heights (m) instead of the paper's + the fine ones")
+    ap.add_argument("--no-ad", action="store_true", help="skip dE/dH by jvp (FD members only)")
+    ap.add_argument("--name", default="waterfall_height", help="result stem: OUT/NAME.json, OUT/NAME_default/")
     ap.add_argument("--out", type=Path, default=ROOT / "studies" / "results", help="output folder")
     a = ap.parse_args(argv)
     out = a.out
@@ -43,16 +48,18 @@ def main(argv=None):
     base = {"dp": a.dp, "t_end": a.t_end}
     fine = [float(h) for h in np.round(np.linspace(0.30, 0.60, a.n_fine), 4)]
     heights = sorted(set(fine) | set(PAPER["heights"]))
+    if a.heights:
+        heights = sorted(float(h) for h in a.heights.split(","))
     t0 = time.perf_counter()
     result = {"study": "waterfall_height", "dp": a.dp, "t_end": a.t_end, "fd_step": a.fd_step, "paper": PAPER}
     print(f"[waterfall_height] default setting, {len(heights)} heights, dp = {a.dp} m, t_end = {a.t_end} s", flush=True)
-    d = sweep_waterfall(heights, base, out / "waterfall_height_default", a.fd_step, progress=True)
+    d = sweep_waterfall(heights, base, out / f"{a.name}_default", a.fd_step, progress=True, autodiff=not a.no_ad)
     result["default"] = {k: v for k, v in d.items() if not k.startswith("series")}
     _table(d)
     if not a.no_seed:
         print("[waterfall_height] seed-faithful setting at the paper heights", flush=True)
-        s = sweep_waterfall(PAPER["heights"], dict(base, seed_faithful=True), out / "waterfall_height_seed",
-                            a.fd_step, progress=True)
+        s = sweep_waterfall(PAPER["heights"], dict(base, seed_faithful=True), out / f"{a.name}_seed",
+                            a.fd_step, progress=True, autodiff=not a.no_ad)
         result["seed_faithful"] = {k: v for k, v in s.items() if not k.startswith("series")}
         _table(s)
     if a.lengths:
@@ -64,8 +71,8 @@ def main(argv=None):
                   f"  rel {np.round(row['rel_diff'], 4)}", flush=True)
     result["benchmark_step_rate"] = benchmark_step_rate({"dp": a.dp}, n_steps=300)
     result["total_time_s"] = time.perf_counter() - t0
-    write_json(out / "waterfall_height.json", result)
-    print(f"[waterfall_height] wrote {out / 'waterfall_height.json'} in {result['total_time_s']:.0f} s")
+    write_json(out / f"{a.name}.json", result)
+    print(f"[waterfall_height] wrote {out / (a.name + '.json')} in {result['total_time_s']:.0f} s")
     return result
 
 

@@ -67,3 +67,12 @@ def test_twin_short_run_json_and_descent():
     assert res["initial"] == {"c0": 21.0, "alpha": 0.05} and res["true"] == {"c0": 15.0, "alpha": 0.1}
     assert min(res["loss_history"][1:]) < res["loss_history"][0]
     assert res["rel_error"]["c0"] < res["initial_rel_error"]["c0"]
+
+
+def test_forward_and_reverse_gradients_give_the_same_descent():
+    runs = {m: calibrate_eos({"iterations": 2, "t_end": 0.01, "dtype": "float64", "init_c0": 21.0,
+                              "init_alpha": 0.05, "gradient": m}, progress=False) for m in ("forward", "reverse")}
+    assert runs["forward"]["gradient"] == "forward" and runs["reverse"]["gradient"] == "reverse"
+    np.testing.assert_allclose(runs["forward"]["loss_history"], runs["reverse"]["loss_history"], rtol=1e-9)
+    for k in ("c0", "alpha"):
+        assert runs["forward"]["recovered"][k] == pytest.approx(runs["reverse"]["recovered"][k], rel=1e-9)
