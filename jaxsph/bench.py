@@ -139,6 +139,30 @@ def bench_sph_3d(n_target=30_000, steps=100, dtype="float32"):
                 peak_rss_mb=peak_rss_mb())
 
 
+def bench_gather_scatter(n=10_160, k=45, repeats=200) -> dict:
+    """ms per call of the primitives a Dense list (gathers x[j]) and a Sparse/OrderedSparse list with pairs
+    computed once (scatter-adds to both ends) trade, on (n, k) random local indices."""
+    import jax.numpy as jnp
+    import numpy as np
+    from jax import lax
+    rng = np.random.default_rng(0)
+    j = jnp.asarray(np.clip(np.arange(n)[:, None] + rng.integers(-200, 200, (n, k)), 0, n - 1), jnp.int32)
+    g = jnp.asarray(rng.normal(size=(n, k)), jnp.float32)
+    x = jnp.asarray(rng.normal(size=(n,)), jnp.float32)
+    cases = {"gather": lambda i: jnp.sum((x + i)[j]),
+             "scatter_add": lambda i: jnp.sum(jnp.zeros(n).at[j].add(g + i)),
+             "segment_sum": lambda i: jnp.sum(jax.ops.segment_sum((g + i).ravel(), j.ravel(), n))}
+    out = dict(n=n, k=k)
+    for name, f in cases.items():
+        loop = jax.jit(lambda f=f: lax.scan(lambda c, i: (c + f(i.astype(jnp.float32)), ()), jnp.zeros(()),
+                                            jnp.arange(repeats))[0])
+        loop().block_until_ready()
+        t0 = time.perf_counter()
+        loop().block_until_ready()
+        out[f"{name}_ms"] = 1e3 * (time.perf_counter() - t0) / repeats
+    return out
+
+
 def bench(overrides=None, quick=False):
     """The issue-8 suite: SPH 2-D dam break at ~2.5/10/40/160 k particles, DEM 2-D at the same sizes, vmap
     batches of 1/4/16 sound speeds at 10 k, the gradient of a 500-step run over its forward time (reverse mode
@@ -164,5 +188,6 @@ def bench(overrides=None, quick=False):
     if not quick:
         out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3)]
         out["sph_3d"] = [bench_sph_3d(30_000)]
+        out["gather_vs_scatter"] = bench_gather_scatter()
     out["wall_time_s"] = time.perf_counter() - t0
     return out

@@ -312,7 +312,8 @@ def benchmark(checkpoint: str, dp_frac: float, n_steps: int, mode: str = "both",
         checkpoint = "none"
     loss = make_loss(setup, n_steps, loss_of_obs, obs_fn, nbrs=nbrs, checkpoint=checkpoint)
     theta = {k: getattr(setup.params, k) for k in params}
-    out = dict(gradient=gradient, params=list(params), checkpoint=checkpoint, n_particles=int(setup.state0.pos.shape[0]), n_fluid=setup.meta["n_fluid"],
+    out = dict(gradient=gradient, params=list(params), checkpoint=checkpoint,
+               n_particles=int(setup.state0.pos.shape[0]), n_fluid=setup.meta["n_fluid"],
                n_steps=n_steps, dtype=dtype, neighbor_capacity=int(nbrs.max_occupancy))
     from jaxsph.run import checkpoint_costs, choose_checkpoint, reverse_memory
     cb, sb = reverse_memory(setup.model, setup.params, setup.state0, setup.consts, nbrs, obs_fn)

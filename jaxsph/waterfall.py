@@ -248,7 +248,9 @@ def _member_fns(wf: Waterfall, n_steps: int, on_progress: Optional[Callable] = N
     return primal, with_tangent
 
 
-def _batch_nbrs(wf: Waterfall, Hs, headroom=1.5):
+def _batch_nbrs(wf: Waterfall, Hs, headroom=1.25):
+    """Worst-case batch neighbour lists with ``headroom`` x the start's capacity: a batch cannot regrow mid-run
+    (an overflow re-runs it whole), and the main job's counts stayed within 1.22 x its start capacity (32 -> 39)."""
     fn = nb.make(wf.spec)
     pos = jax.vmap(lambda H: wf.initial_state(H).pos)(jnp.asarray(Hs, wf.dtype))
     nbrs = nb.allocate_batch(fn, pos, wf.spec)
@@ -326,7 +328,7 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
         over = bool(np.any(np.asarray(out[3]))) or (F and bool(np.any(np.asarray(out[4][2]))))
         if not over:
             break
-        nbrs = nb.grow_batch(fn, pos, wf.spec, nbrs)
+        nbrs = nb.grow_batch(fn, pos, wf.spec, nbrs, factor=1.25)
     else:
         if bar is not None:
             bar.close()

@@ -115,7 +115,8 @@ def memory(dp_frac: float, steps: int, options=("forward", "auto", "nested", "st
         rows.append(row)
         print(json.dumps(row), flush=True)
     out = dict(scene="dam break (Martin & Moyce), float32, loss = mean soft front + pressure probe, grad wrt c0 "
-                     "and alpha; 'forward' = forward-mode gradient (2 jvps in one vmap), the others reverse mode", dp_frac=dp_frac, n_steps=steps, cpu="2 cores, no GPU",
+                     "and alpha; 'forward' = forward-mode gradient (one jvp per parameter in one vmap), the others "
+                     "reverse mode", dp_frac=dp_frac, n_steps=steps, cpu="2 cores, no GPU",
                address_space_limit_gb=mem_limit_gb, rows=rows)
     out["params"] = params.split(",")
     out["timing"] = f"fastest of {repeats} forward and {max(1, repeats - 1)} gradient runs per process"
