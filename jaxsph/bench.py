@@ -189,5 +189,7 @@ def bench(overrides=None, quick=False):
         out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3)]
         out["sph_3d"] = [bench_sph_3d(30_000)]
         out["gather_vs_scatter"] = bench_gather_scatter()
+    if jax.devices()[0].platform == "gpu":  # issue 8's GPU target: 2-D SPH at one million particles
+        out["sph_2d"].append(bench_sph_dam_break(1_000_000, steps=200, overrides=overrides))
     out["wall_time_s"] = time.perf_counter() - t0
     return out
