@@ -45,7 +45,8 @@ def describe(flags: int) -> str:
 class SimulationError(RuntimeError):
     """Raised by the host driver when a flag is set; names the step, time, particle and cause."""
 
-    def __init__(self, flags: int, step: int, time: float, particle: int):
+    def __init__(self, flags: int, step: int, time: float, particle: int, where: str = ""):
         self.flags, self.step, self.time, self.particle = int(flags), int(step), float(time), int(particle)
-        super().__init__(f"simulation stopped at step {self.step} (t = {self.time:.6g} s), particle {self.particle}: "
-                         f"{describe(self.flags)}")
+        self.where = where
+        super().__init__(f"simulation stopped at step {self.step} (t = {self.time:.6g} s), particle {self.particle}"
+                         f"{' of ' + where if where else ''}: {describe(self.flags)}")

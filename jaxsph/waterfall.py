@@ -352,6 +352,87 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     return raw, wf, timing
 
 
+def n_devices_now() -> int:
+    return jax.device_count()
+
+
+def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, n_steps: Optional[int] = None,
+                progress: bool = False):
+    """The primal sweep as ONE simulation: the members side by side along x (member b shifted by b box widths,
+    so no pair crosses between members), ordered all fluid rows then all wall rows, stepped by the ordinary
+    host driver ``simulate`` (chunked scans, neighbour regrow, flags, progress bar) on B x N particles.
+
+    Same equations and observables as ``sweep_core`` (each member's observer sees its own particles); what
+    differs: no tangent (primal and FD members only), one shared neighbour list and time step, and a fatal flag
+    in any member stops the sweep (``SimulationError`` naming the member's height).  The default setting only:
+    with seed_faithful c0 = sqrt(g H) differs per member (use ``sweep_core``).  Why: on 2 cores a vmapped batch
+    costs 1.36-1.43x its B single runs, while the step's cost per particle is flat up to 146 k particles."""
+    from jaxsph.neighbors import NeighborSpec
+    from jaxsph.sph.state import Consts, State
+    from jaxsph.sph.step import make_model
+    heights = [float(h) for h in heights]
+    members_fd = [h + s * fd_step for h in heights for s in (-1.0, 1.0)] if fd_step else []
+    all_h = heights + members_fd
+    cfg = make_config(overrides, height=max(all_h))
+    if cfg.seed_faithful and cfg.c0 is None:
+        raise ValueError("sweep_tiled: seed_faithful ties c0 to each member's height; use sweep_core (vmap)")
+    wf = Waterfall(cfg)
+    lay, B = wf.layout, len(all_h)
+    nf, nw, n = lay.n_fluid, lay.n_wall, lay.n
+    Lx = float(lay.box[0])
+    rows = np.stack([np.concatenate([b * nf + np.arange(nf), B * nf + b * nw + np.arange(nw)]) for b in range(B)])
+    shift = np.zeros((B, 1, 2))
+    shift[:, 0, 0] = Lx * np.arange(B)
+    pos = np.zeros((B * n, 2))
+    rho = np.zeros(B * n)
+    for b, H in enumerate(all_h):
+        s0 = wf.initial_state(H)
+        pos[rows[b]] = np.asarray(s0.pos, float) + shift[b]
+        rho[rows[b]] = np.asarray(s0.rho)
+    dt_ = wf.dtype
+    rows_j, shift_j = jnp.asarray(rows), jnp.asarray(shift, dt_)
+    outs = [wf.make_outside(H) for H in all_h]
+
+    def outside(x):
+        flag = jnp.stack([outs[b](x[rows[b]] - shift_j[b]) for b in range(B)])
+        return jnp.zeros(B * n, bool).at[rows_j.ravel()].set(flag.ravel())
+
+    spec = NeighborSpec(box=(B * Lx, float(lay.box[1])), cutoff=wf.spec.cutoff, skin=wf.spec.skin)
+    model = make_model(wf.physics, spec, outside, n_fluid=B * nf)
+    normal = None
+    if wf.consts.normal is not None:
+        normal = jnp.zeros((B * n, 2), dt_).at[rows_j.ravel()].set(jnp.tile(wf.consts.normal, (B, 1)))
+    consts = Consts(jnp.arange(B * n) < B * nf, normal)
+    state0 = State(jnp.asarray(pos, dt_), jnp.zeros((B * n, 2), dt_), jnp.asarray(rho, dt_))
+    observe1 = wf.observer()
+
+    def observe(state, p, c):
+        member = State(state.pos[rows_j] - shift_j, state.vel[rows_j], state.rho[rows_j])
+        return jax.vmap(lambda s_: observe1(s_, p, wf.consts))(member)
+
+    steps = wf.n_steps if n_steps is None else int(n_steps)
+    params = wf.params(max(all_h))
+    try:
+        res = simulate(model, params, state0, consts, steps, observe, progress=progress)
+    except SimulationError as e:
+        member = int(np.nonzero(rows == e.particle)[0][0]) if e.particle >= 0 else -1
+        raise SimulationError(e.flags, e.step, e.time, e.particle,
+                              f"tiled sweep member {member} (H = {all_h[member]:.4g} m)" if member >= 0 else "") from e
+    obs = {k: np.asarray(v).T for k, v in res.observables.items()}  # (members, steps)
+    health = [{"flags": describe(int(res.health.flags)), "fatal_step": -1, "fatal": "none",
+               "max_wall_crossings": int(res.health.crossings), "note": "flags of the whole tiled run"}] * B
+    Bc = len(heights)
+    raw = {"heights": np.asarray(heights), "fd_heights": np.asarray(members_fd), "n_steps": steps, "n_devices": 1,
+           "dt": float(params.dt), "obs": {k: v[:Bc] for k, v in obs.items()}, "dobs": None,
+           "health": health[:Bc], "obs_fd": {k: v[Bc:] for k, v in obs.items()} if members_fd else None,
+           "health_fd": health[Bc:] if members_fd else None, "neighbor_capacity": int(res.capacity),
+           "neighbor_regrows": int(res.regrows), "tiled_particles": int(B * n)}
+    from jaxsph.bench import peak_rss_mb
+    timing = {"wall_time_s": res.wall_time_s, "compile_time_s": res.compile_time_s, "batch_memory_mb": None,
+              "peak_rss_mb": peak_rss_mb()}
+    return raw, wf, timing
+
+
 def _slope(h, e):
     h, e = np.asarray(h, float), np.asarray(e, float)
     if len(h) < 2:
@@ -361,7 +442,7 @@ def _slope(h, e):
 
 def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional[Path] = None,
                     fd_step: float = 0.01, progress: bool = True, autodiff: bool = True,
-                    shard: Optional[bool] = None) -> dict:
+                    shard: Optional[bool] = None, method: str = "auto") -> dict:
     """All heights and their +-fd_step members in one jit call; dE/dH by jax.jvp and by central differences of
     the time-mean smooth zone energy.  Returns (and writes to out_dir/sweep.json) the result dict.
     ``shard``: split the batch over all devices (see ``sweep_core``); the result records ``n_devices``."""
@@ -369,7 +450,18 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
         import sys
         print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members in one "
               "jit call", file=sys.stderr, flush=True)
-    raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard, progress=progress)
+    if method not in ("auto", "vmap", "tile"):
+        raise ValueError(f"method: unknown '{method}', allowed: auto, vmap, tile")
+    if method == "auto":  # tiles need one c0 for all members and give no tangent
+        seedc = make_config(overrides)
+        method = "vmap" if (autodiff or (seedc.seed_faithful and seedc.c0 is None) or (shard is not False and n_devices_now() > 1)) \
+            else "tile"
+    if method == "tile":
+        if autodiff:
+            raise ValueError("method: 'tile' gives no dE/dH by autodiff; use autodiff=False or method='vmap'")
+        raw, wf, timing = sweep_tiled(heights, overrides, fd_step, progress=progress)
+    else:
+        raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard, progress=progress)
     cfg = wf.cfg
     o = raw["obs"]
     e_mean = o["E_zone"].mean(-1)
@@ -388,8 +480,14 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
            "wall_time_s": timing["wall_time_s"], "compile_time_s": timing["compile_time_s"],
            "batch_memory_mb": timing["batch_memory_mb"], "neighbor_capacity": raw["neighbor_capacity"],
            "health": raw["health"], "seed_faithful": cfg.seed_faithful, "n_devices": raw["n_devices"],
-           "method": "one jax.jit: vmap(jax.jvp(run)) over heights + vmap(run) over H +- fd_step; "
-                     "dE/dH of the time mean of E_zone_smooth"}
+           "method": ("one simulation of all members side by side (sweep_tiled); dE/dH by FD only"
+                      if method == "tile" else
+                      "one jax.jit: vmap(jax.jvp(run)) over heights + vmap(run) over H +- fd_step; "
+                      "dE/dH of the time mean of E_zone_smooth"),
+           "batching": method}
+    if method == "tile":
+        res.update(neighbor_regrows=raw["neighbor_regrows"], tiled_particles=raw["tiled_particles"],
+                   peak_rss_mb=timing["peak_rss_mb"])
     if raw["obs_fd"] is not None:
         ef = raw["obs_fd"]["E_zone_smooth"].mean(-1).reshape(-1, 2)
         res["dE_dH_fd"] = [float((b - a) / (2 * fd_step)) for a, b in ef]
@@ -442,15 +540,21 @@ def benchmark_step_rate(overrides: Optional[dict] = None, n_steps: int = 300) ->
 
 
 def benchmark_batch(overrides: Optional[dict] = None, B: int = 3, n_steps: int = 200, h0: float = 0.35,
-                    h1: float = 0.55) -> dict:
-    """Wall time of a B-member primal batch (one vmapped jit) against one member; ratio = batch / (B x single)."""
+                    h1: float = 0.55, method: str = "vmap") -> dict:
+    """Wall time of a B-member primal batch against one member; ratio = batch / (B x single).  ``method``:
+    "vmap" (one vmapped jit, ``sweep_core``) or "tile" (members side by side, ``sweep_tiled``)."""
     hs = list(np.linspace(h0, h1, B)) if B > 1 else [h1]
-    _, _, t1 = sweep_core([h1], overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
-    _, _, tb = sweep_core(hs, overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
-    return {"B": B, "n_steps": n_steps, "single_s": t1["wall_time_s"], "batch_s": tb["wall_time_s"],
+    if method == "tile":
+        _, _, t1 = sweep_tiled([h1], overrides, fd_step=0.0, n_steps=n_steps)
+        _, _, tb = sweep_tiled(hs, overrides, fd_step=0.0, n_steps=n_steps)
+    else:
+        _, _, t1 = sweep_core([h1], overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
+        _, _, tb = sweep_core(hs, overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
+    return {"B": B, "n_steps": n_steps, "method": method, "single_s": t1["wall_time_s"], "batch_s": tb["wall_time_s"],
             "ratio_batch_over_B_singles": tb["wall_time_s"] / (B * t1["wall_time_s"]),
-            "batch_memory_mb": tb["batch_memory_mb"], "single_memory_mb": t1["batch_memory_mb"]}
+            "batch_memory_mb": tb["batch_memory_mb"], "single_memory_mb": t1["batch_memory_mb"],
+            "peak_rss_mb": tb.get("peak_rss_mb")}
 
 
-__all__ = ["run_waterfall", "sweep_waterfall", "sweep_core", "ad_vs_fd_vs_length", "benchmark_step_rate",
+__all__ = ["run_waterfall", "sweep_waterfall", "sweep_core", "sweep_tiled", "ad_vs_fd_vs_length", "benchmark_step_rate",
            "benchmark_batch", "geometry_figure", "make_config"]

@@ -79,3 +79,22 @@ def test_sweep_keys_and_batch_equals_single(tmp_path):
     e_batch = np.asarray(r["E_mean_smooth"][0])
     assert float(raw1["obs"]["E_zone_smooth"].mean()) == pytest.approx(float(e_batch), rel=1e-4, abs=1e-6)
     assert (tmp_path / "sweep_mean.png").exists() and (tmp_path / "sweep_energy.png").exists()
+
+
+def test_tiled_sweep_equals_the_vmapped_sweep():
+    """Members side by side in one simulation (sweep_tiled) = the vmapped batch (sweep_core), member by member,
+    including the FD members; a tiled member never sees another member's particles."""
+    from jaxsph.waterfall import sweep_tiled
+    over = dict(COARSE, t_end=0.05)
+    raw_t, wf, _ = sweep_tiled([0.4, 0.5], over, fd_step=0.01)
+    raw_v, _, _ = sweep_core([0.4, 0.5], over, fd_step=0.01, autodiff=False)
+    assert raw_t["tiled_particles"] == 6 * wf.layout.n and raw_t["n_steps"] == raw_v["n_steps"]
+    for key in ("obs", "obs_fd"):
+        for k in ("E_zone", "E_zone_smooth", "E_total", "n_zone"):
+            a, b = np.asarray(raw_t[key][k]), np.asarray(raw_v[key][k])
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, rtol=2e-4, atol=1e-3 * float(np.abs(b).max()))
+    # the members differ (a test that cannot fail otherwise): heights 0.4 and 0.5 give different energies
+    assert abs(float(raw_t["obs"]["E_total"][0, -1]) - float(raw_t["obs"]["E_total"][1, -1])) > 1.0
+    r = sweep_waterfall([0.4, 0.5], over, None, fd_step=0.01, progress=False, autodiff=False)
+    assert r["batching"] == "tile" and r["dE_dH_fd"] is not None and r["dE_dH_autodiff"] is None
