@@ -199,10 +199,15 @@ def cmd_sweep(args):
     ov = _overrides(args)
     if args.scene == "waterfall":
         heights = _floats("heights", args.heights or "0.35,0.45,0.55")
-        resolve_config("waterfall", ov)
+        _, cfg = resolve_config("waterfall", ov)
+        if args.batching == "tile" and not args.no_autodiff:
+            raise ConfigError("--batching: invalid value 'tile' with autodiff, allowed: vmap, auto (or add --no-autodiff)")
+        if args.batching == "tile" and getattr(cfg, "seed_faithful", False) and getattr(cfg, "c0", None) is None:
+            raise ConfigError("--batching: invalid value 'tile' with seed_faithful (c0 = sqrt(g H) per member), "
+                              "allowed: vmap, auto")
         from jaxsph.waterfall import sweep_waterfall
         return sweep_waterfall(heights, ov, Path(args.out) if args.out else Path("runs/waterfall_sweep"),
-                               progress=not args.json)
+                               progress=not args.json, autodiff=not args.no_autodiff, method=args.batching)
     if args.scene == "dem_bounce":
         es = _floats("restitution", args.restitution or "0.1,0.3,0.5,0.7,0.9")
         if any(e > 1 for e in es):
@@ -256,6 +261,10 @@ def build_parser():
     s.add_argument("scene")
     s.add_argument("--heights")
     s.add_argument("--restitution")
+    s.add_argument("--no-autodiff", action="store_true", help="waterfall: dE/dH by the FD members only")
+    s.add_argument("--batching", choices=("auto", "vmap", "tile"), default="auto",
+                   help="waterfall: one vmapped jit (needed for autodiff) or all members side by side in one "
+                        "simulation (auto: tile without autodiff)")
     s.set_defaults(fn=cmd_sweep)
     v = common(sub.add_parser("validate", help="validation cases against analytic and measured references"))
     v.add_argument("case")

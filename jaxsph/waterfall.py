@@ -446,16 +446,17 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
     """All heights and their +-fd_step members in one jit call; dE/dH by jax.jvp and by central differences of
     the time-mean smooth zone energy.  Returns (and writes to out_dir/sweep.json) the result dict.
     ``shard``: split the batch over all devices (see ``sweep_core``); the result records ``n_devices``."""
-    if progress:
-        import sys
-        print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members in one "
-              "jit call", file=sys.stderr, flush=True)
     if method not in ("auto", "vmap", "tile"):
         raise ValueError(f"method: unknown '{method}', allowed: auto, vmap, tile")
     if method == "auto":  # tiles need one c0 for all members and give no tangent
         seedc = make_config(overrides)
         method = "vmap" if (autodiff or (seedc.seed_faithful and seedc.c0 is None) or (shard is not False and n_devices_now() > 1)) \
             else "tile"
+    if progress:
+        import sys
+        print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members, "
+              + ("side by side in one simulation" if method == "tile" else "in one vmapped jit call"),
+              file=sys.stderr, flush=True)
     if method == "tile":
         if autodiff:
             raise ValueError("method: 'tile' gives no dE/dH by autodiff; use autodiff=False or method='vmap'")
