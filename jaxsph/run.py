@@ -69,12 +69,20 @@ def _unpack(nbrs):
     return dataclasses.replace(nbrs, idx=nbrs.idx.astype(jnp.int32))
 
 
+def search_positions(model, pos):
+    """The positions the neighbour search sees: ``model.search_pos(pos)`` where the model has one (tiled sweeps
+    shift each member apart only for the search), else ``pos``."""
+    f = getattr(model, "search_pos", None)
+    return pos if f is None else f(pos)
+
+
 def _body(model, params, consts, observe, fatal, k_end=None, compact=False):
     """One step: neighbour update, physics step, flags, observables.  ``compact``: the carried neighbour ids are
     int16 (reverse mode stores one carry per step or block: the ids are most of it)."""
 
     def advance(carry: Carry):
-        nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(lax.stop_gradient(carry.state.pos))
+        nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(
+            search_positions(model, lax.stop_gradient(carry.state.pos)))
         state = model.step(carry.state, nbrs, params, consts)
         flags, part, cross = model.check(state, params, consts)
         h = carry.health
@@ -240,7 +248,7 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
     where an uninterrupted run would.
     """
     fn = nb.make(model.spec)
-    nbrs = nb.allocate(fn, state0.pos, model.spec, capacity=capacity)
+    nbrs = nb.allocate(fn, search_positions(model, state0.pos), model.spec, capacity=capacity)
     seg = frame_every if frame_every else (segment_steps or min(n_steps, 20 * chunk))
     chunk = max(1, min(chunk, seg))
     seg = max(chunk, int(math.ceil(seg / chunk)) * chunk)  # frames are written every ``seg`` steps
@@ -310,7 +318,8 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
         raise_on(carry.health, dt, fatal)
         if bool(carry.overflow):
             regrows += 1
-            grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs, factor=REGROW_FACTOR)
+            grown = nb.grow(fn, search_positions(model, carry.state.pos), model.spec, carry.nbrs,
+                            factor=REGROW_FACTOR)
             carry = carry._replace(nbrs=grown, overflow=jnp.zeros((), bool))
             continue
         if frame_every and frame_fields is not None and (done % seg == 0 or done == n_steps):
@@ -358,7 +367,7 @@ def simulate_fixed(model, params, state0, consts, n_steps, observe=None, checkpo
     """
     from jaxsph.sweep import mesh_for, shard_batch, unpad
     fn = nb.make(model.spec)
-    pos0 = state0.pos
+    pos0 = search_positions(model, state0.pos)
     if batched:
         nbrs = nb.allocate_batch(fn, pos0, model.spec, extra_capacity=0)
     else:

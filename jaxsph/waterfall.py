@@ -358,9 +358,10 @@ def n_devices_now() -> int:
 
 def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, n_steps: Optional[int] = None,
                 progress: bool = False):
-    """The primal sweep as ONE simulation: the members side by side along x (member b shifted by b box widths,
-    so no pair crosses between members), ordered all fluid rows then all wall rows, stepped by the ordinary
-    host driver ``simulate`` (chunked scans, neighbour regrow, flags, progress bar) on B x N particles.
+    """The primal sweep as ONE simulation: the members side by side along x for the neighbour search (member b
+    shifted by b box widths, so no pair crosses between members; each keeps its own coordinates in the state,
+    so float32 keeps the precision of a single run), ordered all fluid rows then all wall rows, stepped by the
+    ordinary host driver ``simulate`` (chunked scans, neighbour regrow, flags, progress bar) on B x N particles.
 
     Same equations and observables as ``sweep_core`` (each member's observer sees its own particles); what
     differs: no tangent (primal and FD members only), one shared neighbour list and time step, and a fatal flag
@@ -385,20 +386,23 @@ def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01
     shift[:, 0, 0] = Lx * np.arange(B)
     pos = np.zeros((B * n, 2))
     rho = np.zeros(B * n)
+    offset = np.zeros((B * n, 2))
     for b, H in enumerate(all_h):
         s0 = wf.initial_state(H)
-        pos[rows[b]] = np.asarray(s0.pos, float) + shift[b]
+        pos[rows[b]] = np.asarray(s0.pos, float)
+        offset[rows[b]] = shift[b]
         rho[rows[b]] = np.asarray(s0.rho)
     dt_ = wf.dtype
-    rows_j, shift_j = jnp.asarray(rows), jnp.asarray(shift, dt_)
+    rows_j, offset_j = jnp.asarray(rows), jnp.asarray(offset, dt_)
     outs = [wf.make_outside(H) for H in all_h]
 
     def outside(x):
-        flag = jnp.stack([outs[b](x[rows[b]] - shift_j[b]) for b in range(B)])
+        flag = jnp.stack([outs[b](x[rows[b]]) for b in range(B)])
         return jnp.zeros(B * n, bool).at[rows_j.ravel()].set(flag.ravel())
 
     spec = NeighborSpec(box=(B * Lx, float(lay.box[1])), cutoff=wf.spec.cutoff, skin=wf.spec.skin)
-    model = make_model(wf.physics, spec, outside, n_fluid=B * nf)
+    model = make_model(wf.physics, spec, outside, n_fluid=B * nf, check_box=tuple(lay.box),
+                       search_pos=lambda x: x + offset_j)
     normal = None
     if wf.consts.normal is not None:
         normal = jnp.zeros((B * n, 2), dt_).at[rows_j.ravel()].set(jnp.tile(wf.consts.normal, (B, 1)))
@@ -407,7 +411,7 @@ def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01
     observe1 = wf.observer()
 
     def observe(state, p, c):
-        member = State(state.pos[rows_j] - shift_j, state.vel[rows_j], state.rho[rows_j])
+        member = State(state.pos[rows_j], state.vel[rows_j], state.rho[rows_j])
         return jax.vmap(lambda s_: observe1(s_, p, wf.consts))(member)
 
     steps = wf.n_steps if n_steps is None else int(n_steps)

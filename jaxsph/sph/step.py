@@ -37,15 +37,20 @@ class Model(NamedTuple):
     rates: Callable
     check: Callable
     kind: str = "sph"
+    search_pos: Optional[Callable] = None  # positions the neighbour search sees (tiled sweeps); None: state.pos
 
 
 def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable] = None,
-               n_fluid: Optional[int] = None) -> Model:
+               n_fluid: Optional[int] = None, check_box: Optional[tuple] = None,
+               search_pos: Optional[Callable] = None) -> Model:
     """Build the step for ``physics``; ``outside(pos) -> (N,) bool`` marks fluid positions inside walls.
 
     ``n_fluid``: the particles are ordered fluid first (``consts.is_fluid == arange(N) < n_fluid``, as every
     scene builds them); the fluid terms are then evaluated on the fluid rows of the neighbour list only and the
     wall extrapolation on the wall rows only.  ``None`` evaluates every term on every row and masks (any order).
+    ``search_pos(pos)``: the positions the neighbour search sees (members of a tiled sweep keep their own
+    coordinates and are shifted apart only there); ``check_box``: the box of the left-box check (default
+    ``spec.box``).
     """
     ph = physics
     kern = get_kernel(ph.kernel)
@@ -172,7 +177,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         rho = state.rho + p.dt * density_rate(rho_now, vel, v_j, p, fluid, ctx)
         return State(pos, vel, rho.astype(state.rho.dtype))
 
-    box = jnp.asarray(spec.box)
+    box = jnp.asarray(spec.box if check_box is None else check_box)
 
     def check(state: State, p, consts: Consts):
         """(flags bitmask, first offending particle) after a step."""
@@ -199,4 +204,4 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         crossings = jnp.sum(bad.get(Flag.WALL_CROSSING, jnp.zeros((), bool)), dtype=jnp.int32)
         return flags, first, crossings
 
-    return Model(ph, spec, step, rates, check)
+    return Model(ph, spec, step, rates, check, search_pos=search_pos)
