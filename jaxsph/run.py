@@ -26,7 +26,7 @@ from jaxsph import neighbors as nb
 from jaxsph.flags import Flag, SimulationError
 
 # Capacity growth on a neighbour overflow in ``simulate``: at least this factor (geometric, so the re-run of a
-# chunk cannot loop forever), or the fresh allocation if larger.  Every slot costs ~3 % of a step, and counts
+# chunk cannot loop forever), or the fresh allocation if larger.  Every slot costs ~4 % of a step, and counts
 # past the initial 1.25 x allocation are rare (waterfall: max 31 of 32 to 0.75 s), so it is kept small.
 REGROW_FACTOR = 1.2
 
