@@ -295,7 +295,7 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
             on_frame(0, frames[-1])
     done = 0
     if resume and checkpoint_path is not None:
-        carry, obs_chunks, regrows = load_checkpoint(checkpoint_path, carry, fn, model.spec)
+        carry, obs_chunks, regrows = load_checkpoint(checkpoint_path, carry, fn, model.spec, model)
         done = int(carry.k)
     bar = _progress(n_steps, dt, progress)
     if bar and done:
@@ -430,8 +430,9 @@ def save_checkpoint(path, carry: Carry, obs_chunks, regrows):
     os.replace(tmp, path)
 
 
-def load_checkpoint(path, template: Carry, fn, spec):
-    """(carry, observable chunks, regrows) from ``save_checkpoint``; the neighbour list is restored exactly."""
+def load_checkpoint(path, template: Carry, fn, spec, model=None):
+    """(carry, observable chunks, regrows) from ``save_checkpoint``; the neighbour list is restored exactly
+    (rebuilt at the model's search positions, then its stored ids and reference positions put back)."""
     import dataclasses
 
     from jax_md.partition import PartitionError
@@ -448,7 +449,7 @@ def load_checkpoint(path, template: Carry, fn, spec):
     health = Health(*(jnp.asarray(z[f"health.{k}"]) for k in Health._fields))
     occ = int(z["nbrs.max_occupancy"])
     cell = int(z["nbrs.cell_list_capacity"])
-    nbrs = nb._rebuild_with(fn, state.pos, template.nbrs, spec, max_occupancy=occ,
+    nbrs = nb._rebuild_with(fn, search_positions(model, state.pos), template.nbrs, spec, max_occupancy=occ,
                             cell_capacity=None if cell < 0 else cell)
     nbrs = dataclasses.replace(nbrs, idx=jnp.asarray(z["nbrs.idx"]),
                                reference_position=jnp.asarray(z["nbrs.reference_position"], state.pos.dtype),
