@@ -76,16 +76,12 @@ def bench_grad(n_target=2_500, steps=500, checkpoint="step", gradient="reverse")
     nbrs = nb.grow(fn, s.state0.pos, s.model.spec, nb.allocate(fn, s.state0.pos, s.model.spec), factor=1.3)
     cp = "none" if gradient == "forward" else checkpoint
 
-    def loss(c0):
-        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps, checkpoint=cp)[0]
+    def loss(c0, checkpoint="none"):
+        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps, checkpoint=checkpoint)[0]
         return (st.pos[:, 0] ** 2).mean()
 
-    def plain(c0):
-        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps)[0]
-        return (st.pos[:, 0] ** 2).mean()
-
-    fwd = jax.jit(plain)
-    vg = jax.jit(value_and_grad(loss, mode=gradient))
+    fwd = jax.jit(loss)  # the plain forward run
+    vg = jax.jit(value_and_grad(lambda c0: loss(c0, cp), mode=gradient))
     c0 = s.params.c0
     out = {}
     for name, f in (("forward", fwd), ("grad", vg)):

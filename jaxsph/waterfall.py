@@ -248,6 +248,13 @@ def _member_fns(wf: Waterfall, n_steps: int, on_progress: Optional[Callable] = N
     return primal, with_tangent
 
 
+def _members(heights, fd_step):
+    """(centre heights, their +-fd_step members, all of them) as floats."""
+    heights = [float(h) for h in heights]
+    fd = [h + s * fd_step for h in heights for s in (-1.0, 1.0)] if fd_step else []
+    return heights, fd, heights + fd
+
+
 def _batch_nbrs(wf: Waterfall, Hs, headroom=1.25):
     """Worst-case batch neighbour lists with ``headroom`` x the start's capacity: a batch cannot regrow mid-run
     (an overflow re-runs it whole), and the main job's counts stayed within 1.22 x its start capacity (32 -> 39)."""
@@ -273,9 +280,7 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     lists are split over all devices along the batch axis (``jaxsph.sweep``, each group padded to a multiple
     of the device count, the padding dropped); the results equal the unsharded sweep.  ``raw["n_devices"]``."""
     from jaxsph.sweep import mesh_for, n_devices, shard_batch, unpad
-    heights = [float(h) for h in heights]
-    members_fd = [h + s * fd_step for h in heights for s in (-1.0, 1.0)] if fd_step else []
-    all_h = heights + members_fd
+    heights, members_fd, all_h = _members(heights, fd_step)
     cfg = make_config(overrides, height=max(all_h))
     wf = Waterfall(cfg, outside_height=min(all_h))
     n = wf.n_steps if n_steps is None else int(n_steps)
@@ -352,10 +357,6 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     return raw, wf, timing
 
 
-def n_devices_now() -> int:
-    return jax.device_count()
-
-
 def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, n_steps: Optional[int] = None,
                 progress: bool = False):
     """The primal sweep as ONE simulation: the members side by side along x for the neighbour search (member b
@@ -371,9 +372,7 @@ def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01
     from jaxsph.neighbors import NeighborSpec
     from jaxsph.sph.state import Consts, State
     from jaxsph.sph.step import make_model
-    heights = [float(h) for h in heights]
-    members_fd = [h + s * fd_step for h in heights for s in (-1.0, 1.0)] if fd_step else []
-    all_h = heights + members_fd
+    heights, members_fd, all_h = _members(heights, fd_step)
     cfg = make_config(overrides, height=max(all_h))
     if cfg.seed_faithful and cfg.c0 is None:
         raise ValueError("sweep_tiled: seed_faithful ties c0 to each member's height; use sweep_core (vmap)")
@@ -394,11 +393,10 @@ def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01
         rho[rows[b]] = np.asarray(s0.rho)
     dt_ = wf.dtype
     rows_j, offset_j = jnp.asarray(rows), jnp.asarray(offset, dt_)
-    outs = [wf.make_outside(H) for H in all_h]
-
-    def outside(x):
-        flag = jnp.stack([outs[b](x[rows[b]]) for b in range(B)])
-        return jnp.zeros(B * n, bool).at[rows_j.ravel()].set(flag.ravel())
+    h_of = np.zeros(B * n)
+    for b, H in enumerate(all_h):
+        h_of[rows[b]] = H
+    outside = wf.make_outside(jnp.asarray(h_of, dt_))  # each particle against its own member's ledge
 
     spec = NeighborSpec(box=(B * Lx, float(lay.box[1])), cutoff=wf.spec.cutoff, skin=wf.spec.skin)
     model = make_model(wf.physics, spec, outside, n_fluid=B * nf, check_box=tuple(lay.box),
@@ -454,7 +452,7 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
         raise ValueError(f"method: unknown '{method}', allowed: auto, vmap, tile")
     if method == "auto":  # tiles need one c0 for all members and give no tangent
         seedc = make_config(overrides)
-        method = "vmap" if (autodiff or (seedc.seed_faithful and seedc.c0 is None) or (shard is not False and n_devices_now() > 1)) \
+        method = "vmap" if (autodiff or (seedc.seed_faithful and seedc.c0 is None) or (shard is not False and jax.device_count() > 1)) \
             else "tile"
     if progress:
         import sys

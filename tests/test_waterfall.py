@@ -89,11 +89,13 @@ def test_tiled_sweep_equals_the_vmapped_sweep():
     raw_t, wf, _ = sweep_tiled([0.4, 0.5], over, fd_step=0.01)
     raw_v, _, _ = sweep_core([0.4, 0.5], over, fd_step=0.01, autodiff=False)
     assert raw_t["tiled_particles"] == 6 * wf.layout.n and raw_t["n_steps"] == raw_v["n_steps"]
+    # in 0.05 s no water has reached the hard box yet (E_zone = 0 in both), so compare the series that move;
+    # measured differences (summation order only): E_zone_smooth 5e-6, E_total 2e-7 of their maxima
     for key in ("obs", "obs_fd"):
-        for k in ("E_zone", "E_zone_smooth", "E_total", "n_zone"):
+        for k in ("E_zone_smooth", "E_total", "E_kin"):
             a, b = np.asarray(raw_t[key][k]), np.asarray(raw_v[key][k])
-            assert a.shape == b.shape
-            np.testing.assert_allclose(a, b, rtol=2e-4, atol=1e-3 * float(np.abs(b).max()))
+            assert a.shape == b.shape and float(np.abs(b).max()) > 0
+            np.testing.assert_allclose(a, b, rtol=0, atol=5e-5 * float(np.abs(b).max()))
     # the members differ (a test that cannot fail otherwise): heights 0.4 and 0.5 give different energies
     assert abs(float(raw_t["obs"]["E_total"][0, -1]) - float(raw_t["obs"]["E_total"][1, -1])) > 1.0
     r = sweep_waterfall([0.4, 0.5], over, None, fd_step=0.01, progress=False, autodiff=False)
