@@ -13,6 +13,7 @@ class Flag(enum.IntFlag):
     WALL_CROSSING = 16
     NEIGHBOR_OVERFLOW = 32
     PENETRATION = 64
+    INFLOW = 128
 
 
 DESCRIPTION = {
@@ -23,6 +24,7 @@ DESCRIPTION = {
     Flag.WALL_CROSSING: "fluid particle crossed a wall",
     Flag.NEIGHBOR_OVERFLOW: "neighbour list overflow could not be recovered",
     Flag.PENETRATION: "particle penetrated a wall",
+    Flag.INFLOW: "the inflow's reserve pool ran out of particles (raise inflow_reserve)",
 }
 
 

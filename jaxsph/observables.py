@@ -61,14 +61,16 @@ def time_mean(series, axis=-1):
     return jnp.mean(series, axis=axis) if isinstance(series, jax.Array) else np.mean(series, axis=axis)
 
 
-def energy_budget(e_total):
+def energy_budget(e_total, supplied=None):
     """Host-side budget from the total mechanical energy series (first entry at t = 0):
-    E_dissipated(t) = E_total(0) - E_total(t), so E_total + E_dissipated = E_total(0) by construction; the
-    residual is reported to show it closes numerically."""
+    E_dissipated(t) = E_total(0) + S(t) - E_total(t), with S the net energy supplied through open boundaries
+    (cumulative, S(0) = 0; None: a closed system), so E_total + E_dissipated - S = E_total(0) by construction;
+    the residual is reported to show it closes numerically."""
     e = np.asarray(e_total, float)
-    dis = e[0] - e
+    sup = np.zeros_like(e) if supplied is None else np.asarray(supplied, float)
+    dis = e[0] + sup - e
     return {"E_total_0": float(e[0]), "E_total_end": float(e[-1]), "E_dissipated_end": float(dis[-1]),
-            "E_dissipated": dis, "residual_max": float(np.max(np.abs(e + dis - e[0])))}
+            "E_dissipated": dis, "residual_max": float(np.max(np.abs(e + dis - sup - e[0])))}
 
 
 __all__ = ["box_weight", "smooth_box_weight", "particle_energy", "mechanical_energy", "kinetic_energy",

@@ -30,7 +30,8 @@ from jaxsph.flags import Flag, SimulationError
 # past the initial 1.25 x allocation are rare (waterfall: max 31 of 32 to 0.75 s), so it is kept small.
 REGROW_FACTOR = 1.2
 
-FATAL_DEFAULT = int(Flag.NAN | Flag.DENSITY | Flag.TIME_STEP | Flag.LEFT_BOX | Flag.WALL_CROSSING | Flag.PENETRATION)
+FATAL_DEFAULT = int(Flag.NAN | Flag.DENSITY | Flag.TIME_STEP | Flag.LEFT_BOX | Flag.WALL_CROSSING | Flag.PENETRATION
+                    | Flag.INFLOW)
 
 
 class Health(NamedTuple):

@@ -35,6 +35,8 @@ from jaxsph.run import FATAL_DEFAULT, simulate
 from jaxsph.scenes.waterfall import PAPER, Waterfall, WaterfallConfig
 
 SERIES_POINTS = 400  # series in the JSON are subsampled to about this many points
+# Inflow feed: the stream reaches the floor by ~0.4 s at every height; means from here on are "steady" means.
+STEADY_FROM_S = 0.5
 
 
 def make_config(overrides: Optional[dict] = None, **kw) -> WaterfallConfig:
@@ -52,8 +54,11 @@ def _sub(t, y, n=SERIES_POINTS):
 def _frame_fields(wf: Waterfall):
     def fields(state, p, consts):
         vel = np.asarray(state.vel)
-        return {"pos": wf.to_physical(state.pos), "vel": vel, "rho": np.asarray(state.rho),
-                "speed": np.linalg.norm(vel, axis=-1), "is_fluid": np.asarray(consts.is_fluid)}
+        out = {"pos": wf.to_physical(state.pos), "vel": vel, "rho": np.asarray(state.rho),
+               "speed": np.linalg.norm(vel, axis=-1), "is_fluid": np.asarray(wf.active(state, consts))}
+        if state.status is not None:
+            out["status"] = np.asarray(state.status, np.int32)  # 0 parked, 1 inflow buffer, 2 flowing / wall
+        return out
     return fields
 
 
@@ -127,26 +132,37 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
     o = {k: np.asarray(v, float) for k, v in res.observables.items()}
     t = res.times
     e0 = float(observe(s0, p, wf.consts)["E_total"])
-    budget = energy_budget(np.concatenate([[e0], o["E_total"]]))
+    inflow = "E_in" in o
+    # open boundaries: what entered (released buffer particles + the inlet's pressure work) minus what left
+    supplied = o["E_in"] + wf.inflow_work(t) - o["E_out"] if inflow else np.zeros_like(o["E_total"])
+    budget = energy_budget(np.concatenate([[e0], o["E_total"]]), np.concatenate([[0.0], supplied]))
     health = res.health
     summary.update(
         E_mean=float(o["E_zone"].mean()), E_mean_smooth=float(o["E_zone_smooth"].mean()),
         smooth_minus_hard_mean=float(o["E_zone_smooth"].mean() - o["E_zone"].mean()),
         n_zone_mean=float(o["n_zone"].mean()),
         E_total_0=e0, E_total_end=float(o["E_total"][-1]), E_dissipated_end=budget["E_dissipated_end"],
+        E_in_end=float(o["E_in"][-1]) if inflow else None, E_out_end=float(o["E_out"][-1]) if inflow else None,
+        inlet_pressure_work_end=float(wf.inflow_work(t[-1])) if inflow else None,
+        n_flowing_end=int(o["n_flowing"][-1]) if inflow else None,
         budget_residual=budget["residual_max"],
         E_elastic_end=float(o["E_elastic"][-1]) if "E_elastic" in o else None,
         E_dissipated_incl_elastic_end=(budget["E_dissipated_end"] + float(observe(s0, p, wf.consts)["E_elastic"])
                                        - float(o["E_elastic"][-1])) if "E_elastic" in o else None,
         viscous_work="not computed: observe(state, params, consts) has no neighbour list; E_dissipated = "
-                     "E_total(0) - E_total(t) lumps viscosity, density diffusion and the elastic energy change",
+                     "E_total(0) + E_in + W_inlet - E_out - E_total(t) lumps viscosity, density diffusion and the "
+                     "elastic energy change (E_in, W_inlet, E_out: inflow feed only)",
         wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s,
         particle_steps_per_s=wf.layout.n * n / max(res.wall_time_s, 1e-9),
         neighbor_capacity=res.capacity, neighbor_regrows=res.regrows,
         flags_seen=describe(int(health.flags)), max_wall_crossings=int(health.crossings),
         series={})
-    for k in ("E_zone", "E_zone_smooth", "E_total", "E_kin", "n_zone"):
+    for k in ("E_zone", "E_zone_smooth", "E_total", "E_kin", "n_zone") + (("E_in", "E_out", "n_flowing") if inflow else ()):
         summary["series"]["t"], summary["series"][k] = _sub(t, o[k])
+    if inflow:
+        steady = t >= STEADY_FROM_S
+        summary.update(steady_from_s=STEADY_FROM_S, E_mean_steady=float(o["E_zone"][steady].mean()) if steady.any() else None,
+                       E_mean_smooth_steady=float(o["E_zone_smooth"][steady].mean()) if steady.any() else None)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         paper_val = dict(zip(PAPER["heights"], PAPER["E_mean"])).get(round(H, 4))
@@ -156,10 +172,15 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
         plot_series(out / "energy.png", t, {"zone (hard box)": o["E_zone"], "zone (smooth window)": o["E_zone_smooth"]},
                     ylabel="mechanical energy in zone (J/m)", hlines=hl,
                     title=f"waterfall H = {H} m, dp = {cfg.dp} m (001 fig. 7)")
-        plot_series(out / "budget.png", np.concatenate([[0.0], t]),
-                    {"E_total": np.concatenate([[e0], o["E_total"]]), "E_dissipated": budget["E_dissipated"],
-                     "E_total + E_dissipated": np.concatenate([[e0], o["E_total"]]) + budget["E_dissipated"]},
-                    ylabel="energy (J/m)", title="energy budget (all fluid)")
+        et = np.concatenate([[e0], o["E_total"]])
+        series = {"E_total": et, "E_dissipated": budget["E_dissipated"]}
+        if inflow:
+            series["E_in + W_inlet - E_out"] = np.concatenate([[0.0], supplied])
+            series["E_total + E_dissipated - supplied"] = et + budget["E_dissipated"] - series["E_in + W_inlet - E_out"]
+        else:
+            series["E_total + E_dissipated"] = et + budget["E_dissipated"]
+        plot_series(out / "budget.png", np.concatenate([[0.0], t]), series, ylabel="energy (J/m)",
+                    title="energy budget (all flowing fluid)")
         xl, yl = _limits(wf)
         frames = res.frames
         vmax = max(float(np.max(f["speed"][f["is_fluid"]])) for _, f in frames) if frames else None
@@ -384,13 +405,18 @@ def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01
     shift = np.zeros((B, 1, 2))
     shift[:, 0, 0] = Lx * np.arange(B)
     pos = np.zeros((B * n, 2))
+    vel = np.zeros((B * n, 2))
     rho = np.zeros(B * n)
+    status = np.zeros(B * n, np.int8)
     offset = np.zeros((B * n, 2))
     for b, H in enumerate(all_h):
         s0 = wf.initial_state(H)
         pos[rows[b]] = np.asarray(s0.pos, float)
+        vel[rows[b]] = np.asarray(s0.vel, float)
         offset[rows[b]] = shift[b]
         rho[rows[b]] = np.asarray(s0.rho)
+        if s0.status is not None:
+            status[rows[b]] = np.asarray(s0.status)
     dt_ = wf.dtype
     rows_j, offset_j = jnp.asarray(rows), jnp.asarray(offset, dt_)
     h_of = np.zeros(B * n)
@@ -399,17 +425,20 @@ def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01
     outside = wf.make_outside(jnp.asarray(h_of, dt_))  # each particle against its own member's ledge
 
     spec = NeighborSpec(box=(B * Lx, float(lay.box[1])), cutoff=wf.spec.cutoff, skin=wf.spec.skin)
-    model = make_model(wf.physics, spec, outside, n_fluid=B * nf, check_box=tuple(lay.box),
-                       search_pos=lambda x: x + offset_j)
+    model = wf.with_feed(make_model(wf.physics, spec, outside, n_fluid=B * nf, check_box=tuple(lay.box),
+                                    search_pos=lambda x: x + offset_j), rows=rows)
     normal = None
     if wf.consts.normal is not None:
         normal = jnp.zeros((B * n, 2), dt_).at[rows_j.ravel()].set(jnp.tile(wf.consts.normal, (B, 1)))
     consts = Consts(jnp.arange(B * n) < B * nf, normal)
-    state0 = State(jnp.asarray(pos, dt_), jnp.zeros((B * n, 2), dt_), jnp.asarray(rho, dt_))
+    state0 = State(jnp.asarray(pos, dt_), jnp.asarray(vel, dt_), jnp.asarray(rho, dt_))
+    if lay.inflow:
+        state0 = state0._replace(status=jnp.asarray(status), ledger=jnp.zeros((B, 2), dt_))
     observe1 = wf.observer()
 
     def observe(state, p, c):
-        member = State(state.pos[rows_j], state.vel[rows_j], state.rho[rows_j])
+        member = State(state.pos[rows_j], state.vel[rows_j], state.rho[rows_j],
+                       None if state.status is None else state.status[rows_j], state.ledger)
         return jax.vmap(lambda s_: observe1(s_, p, wf.consts))(member)
 
     steps = wf.n_steps if n_steps is None else int(n_steps)

@@ -31,8 +31,10 @@ def test_positions_differentiable_in_height(wf):
     assert bool(jnp.all(jnp.isfinite(tan)))
     fluid = np.asarray(wf.consts.is_fluid)
     t = np.asarray(tan)
-    # the reservoir and the ledge move with H (dy/dH = 1); the pool, floor and right wall do not
-    assert np.count_nonzero(t[fluid, 1]) == wf.layout.n_res_x * wf.layout.n_res_y
+    # the water on the ledge (inflow buffer and stream) and the ledge move with H (dy/dH = 1); the pool, the parked
+    # reserve, floor and weir do not
+    lay = wf.layout
+    assert np.count_nonzero(t[fluid, 1]) == (lay.n_buf + lay.n_chan_x) * lay.n_y
     assert np.all(t[:, 0] == 0.0) and set(np.unique(t[:, 1])) == {0.0, 1.0}
 
 
@@ -50,7 +52,7 @@ def test_zone_energy_hand_computed():
 
 
 def test_run_budget_and_outputs(tmp_path):
-    s = run_waterfall(COARSE, tmp_path, progress=False, n_frames=2)
+    s = run_waterfall(dict(COARSE, feed="reservoir"), tmp_path, progress=False, n_frames=2)
     assert s["E_mean"] is not None and s["n_particles"] > 0
     assert s["budget_residual"] < 1e-6 * abs(s["E_total_0"]) + 1e-6
     # the fluid starts at rest: E_total(0) is the potential energy; little is lost in 0.01 s
@@ -100,3 +102,76 @@ def test_tiled_sweep_equals_the_vmapped_sweep():
     assert abs(float(raw_t["obs"]["E_total"][0, -1]) - float(raw_t["obs"]["E_total"][1, -1])) > 1.0
     r = sweep_waterfall([0.4, 0.5], over, None, fd_step=0.01, progress=False, autodiff=False)
     assert r["batching"] == "tile" and r["dE_dH_fd"] is not None and r["dE_dH_autodiff"] is None
+
+
+def _coarse_inflow_run(t_end, **kw):
+    from jaxsph.run import simulate
+    wf = Waterfall(WaterfallConfig(dp=0.025, t_end=t_end, height=0.5, **kw))
+    p, s0 = wf.params(), wf.initial_state(0.5)
+    res = simulate(wf.model, p, s0, wf.consts, wf.n_steps, observe=wf.observer(), progress=False)
+    return wf, p, s0, res
+
+
+def test_inflow_buffer_releases_the_prescribed_stream():
+    """Open boundaries: the buffer keeps its size, releases one column of n_y particles every dp/U, and the
+    released energy equals sum over those particles of m (g y + U^2/2) at their lattice heights; particle
+    numbers are conserved (parked + buffer + flowing = fluid rows) and the parked reserve stays more than a
+    cutoff from every other particle."""
+    wf, p, s0, res = _coarse_inflow_run(0.1)
+    lay, cfg = wf.layout, wf.cfg
+    st = np.asarray(res.state.status)[: lay.n_fluid]
+    assert np.sum(st == 1) == lay.n_buf * lay.n_y
+    n_events = int(np.floor(cfg.inflow_velocity * wf.n_steps * float(p.dt) / lay.dp + 1e-3))
+    assert n_events >= 5
+    released = n_events * lay.n_y
+    assert np.sum(st == 0) == lay.n_reserve - released  # nothing reached the outlet in 0.1 s
+    assert np.sum(st == 2) == lay.n_fluid - lay.n_buf * lay.n_y - lay.n_reserve + released
+    m, g, U = float(wf.mass), cfg.g, cfg.inflow_velocity
+    y = 0.5 + lay.dp * (np.arange(lay.n_y) + 0.5)
+    want = n_events * np.sum(m * (g * y + 0.5 * U * U))
+    e_in = np.asarray(res.observables["E_in"])
+    assert float(e_in[-1]) == pytest.approx(want, rel=1e-4)
+    assert float(np.asarray(res.observables["E_out"])[-1]) == 0.0
+    pos = np.asarray(res.state.pos)
+    parked = np.nonzero(np.asarray(res.state.status) == 0)[0]
+    others = np.setdiff1d(np.arange(lay.n), parked)
+    gap = np.min(np.linalg.norm(pos[parked][:, None] - pos[others][None], axis=-1))
+    assert gap > wf.physics.cutoff + wf.spec.skin
+
+
+def test_inflow_outlet_parks_and_books_the_energy():
+    """A flowing particle past the weir's outer face is parked on its own slot with zero velocity and rho0, and
+    its energy m (g y + v^2/2) goes to the outflow ledger."""
+    wf = Waterfall(WaterfallConfig(dp=0.025, t_end=0.01))
+    p, s = wf.params(), wf.initial_state(0.5)
+    lay = wf.layout
+    i = lay.n_fluid - lay.n_reserve - 1  # a pool particle (flowing)
+    org = lay.origin
+    x = np.array([lay.x_out + 0.01, 0.05])
+    v = np.array([0.7, -0.2])
+    s = s._replace(pos=s.pos.at[i].set(x + org), vel=s.vel.at[i].set(v))
+    out = wf.feed(s, s, p)
+    assert int(out.status[i]) == 0
+    np.testing.assert_allclose(np.asarray(out.pos[i]), lay.lot_physical()[i] + org, rtol=0, atol=1e-5)
+    assert float(jnp.abs(out.vel[i]).max()) == 0.0 and float(out.rho[i]) == pytest.approx(cfg_rho0(wf))
+    want = float(wf.mass) * (wf.cfg.g * 0.05 + 0.5 * float(v @ v))
+    assert float(out.ledger[1]) == pytest.approx(want, rel=1e-5)
+
+
+def cfg_rho0(wf):
+    return wf.cfg.rho0
+
+
+def test_inflow_reserve_running_dry_stops_with_a_clear_message(tmp_path):
+    s = run_waterfall(dict(COARSE, t_end=0.15, inflow_reserve=0.3), tmp_path, progress=False, n_frames=2)
+    assert s["failed"] is not None and "reserve pool" in s["failed"]["message"]
+    assert (tmp_path / "summary.json").exists()
+
+
+def test_inflow_zone_energy_rises_with_height():
+    """The steady waterfall (inflow feed) at dp 0.025 m, 0.6 s: the zone holds about the same water at every
+    height, so the mean zone energy rises with H by about g times the zone's mass (001: +24.4 J/m per m); the
+    closed tank's rising pool made it fall (studies/results/waterfall_height_paper.json)."""
+    r = sweep_waterfall([0.35, 0.55], dict(COARSE, t_end=0.6), None, fd_step=0.0, progress=False, autodiff=False)
+    e = r["E_mean"]
+    assert e[1] > e[0] and r["slope_J_per_m"] > 0

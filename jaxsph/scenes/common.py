@@ -85,7 +85,8 @@ def hydrostatic_density(physics: Physics, p: SPHParams, depth_below_surface):
 
 def cast_state(state: State, consts: Consts, params: SPHParams, dtype):
     dt = jnp.dtype(dtype)
-    st = State(*(None if x is None else jnp.asarray(x, dt) for x in state))
+    st = State(*(None if x is None else jnp.asarray(x, dt if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
+                                                   else None) for x in state))
     cs = Consts(jnp.asarray(consts.is_fluid, bool), None if consts.normal is None else jnp.asarray(consts.normal, dt))
     return st, cs, SPHParams(*(jnp.asarray(v, dt) for v in params))
 

@@ -34,6 +34,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -44,6 +45,7 @@ from jaxsph.neighbors import NeighborSpec
 from jaxsph.params import SPHParams
 from jaxsph.scenes.common import SPHSettings, Setup, check_dtype, physics_from
 from jaxsph.sph.state import Consts, State
+from jaxsph.flags import Flag
 from jaxsph.sph.step import make_model
 
 PAPER = {"heights": [0.35, 0.45, 0.55], "E_mean": [18.95, 21.17, 23.83], "slope_J_per_m": 24.4,
@@ -66,6 +68,16 @@ class WaterfallConfig(SPHSettings):
     zone_depth: float = setting(0.10, "m", 0.0, None, "calculation zone depth below H")
     window_dp: float = setting(2.0, "-", 0.0, None, "smooth zone window width in dp (ramp width at each edge)")
     wall_layers: int = setting(0, "-", None, None, "wall layers (0: auto, 3 dummy / 1 repulsive)")
+    feed: str = setting("inflow", choices=("inflow", "reservoir"),
+                        doc="inflow: a steady stream enters on the ledge at the back wall and leaves over a weir at "
+                            "the right wall (open boundaries, fixed-capacity particle pool); reservoir: a closed "
+                            "tank, a water column on the ledge collapses and pours over the edge")
+    inflow_velocity: float = setting(1.5, "m/s", 0.0, None, "inflow: speed of the stream entering on the ledge")
+    inflow_depth: float = setting(0.05, "m", 0.0, None, "inflow: depth of the entering stream (8 dp at 0.00625)")
+    weir_height: float = setting(0.06, "m", 0.0, None, "inflow: height of the outlet weir (right wall); the pool "
+                                 "starts brim-full at this depth (pool_depth is the reservoir feed's)")
+    inflow_reserve: float = setting(1.0, "-", 0.0, None, "inflow: reserve pool size as a fraction of the particles "
+                                    "that enter in t_end (1: never runs dry; parked outflow is reused)")
     seed_rho_lo: float = setting(0.5, "-", 0.0, 1.0, "seed_faithful: density check lower bound / rho0")
     seed_rho_hi: float = setting(3.5, "-", 1.0, None, "seed_faithful: density check upper bound / rho0")
     dp: float = setting(0.00625, "m", 0.0, None, "particle spacing (001: 0.00625 m)")
@@ -74,13 +86,21 @@ class WaterfallConfig(SPHSettings):
     alpha: float = setting(0.05, "-", 0.0, 10.0, "artificial viscosity", lo_open=False)
 
     def validate(self):
+        inflow = self.feed == "inflow"
+        floor_water = self.weir_height if inflow else self.pool_depth
+        if inflow and self.inflow_depth < 2 * self.dp - 1e-12:
+            raise ConfigError(f"inflow_depth: {self.inflow_depth} m is under two particle spacings "
+                              f"(dp = {self.dp} m); allowed: >= {2 * self.dp} m")
+        if inflow and self.weir_height < self.dp - 1e-12:
+            raise ConfigError(f"weir_height: {self.weir_height} m is under one particle spacing (dp = {self.dp} m)")
         if self.height > self.height_max + 1e-12:
             raise ConfigError(f"height: {self.height} m is above height_max = {self.height_max} m (the ledge face "
                               "would not reach the floor); raise height_max")
-        if self.height <= self.pool_depth + self.zone_depth:
+        if self.height <= floor_water + self.zone_depth:
             raise ConfigError(f"height: {self.height} m leaves no room for the zone above the pool "
-                              f"(pool_depth + zone_depth = {self.pool_depth + self.zone_depth} m)")
-        if self.reservoir_width > self.ledge_length:
+                              f"({'weir_height' if inflow else 'pool_depth'} + zone_depth = "
+                              f"{floor_water + self.zone_depth} m)")
+        if not inflow and self.reservoir_width > self.ledge_length:
             raise ConfigError(f"reservoir_width: {self.reservoir_width} m is longer than the ledge "
                               f"({self.ledge_length} m)")
         if self.ledge_length + self.zone_length > self.tank_length:
@@ -99,43 +119,96 @@ class Layout:
     """Static sizes (counts and fixed offsets) of the waterfall for one dp; positions come from ``positions(H)``."""
 
     def __init__(self, cfg: WaterfallConfig, cutoff: float):
-        dp = cfg.dp
-        self.dp = dp
+        dp = self.dp = cfg.dp
         L = self.layers = cfg.wall_layers or (1 if cfg.wall == "repulsive" else int(math.ceil(cutoff / dp - 1e-9)))
+        self.inflow = cfg.feed == "inflow"
         self.x_edge = cfg.ledge_length
-        self.n_res_x = int(round(cfg.reservoir_width / dp))
-        self.n_res_y = int(round(cfg.reservoir_height / dp))
+        self.tank_length = cfg.tank_length
         self.n_pool_x = int(math.floor((cfg.tank_length - cfg.ledge_length) / dp + 1e-9))
-        self.n_pool_y = int(round(cfg.pool_depth / dp))
         self.n_shelf_x = int(math.ceil(cfg.ledge_length / dp - 1e-9)) + L
         self.n_face = int(math.ceil(cfg.height_max / dp - 1e-9))
-        self.n_back = int(math.ceil((cfg.reservoir_height + 0.1) / dp))
         self.n_floor_x = int(math.ceil((cfg.tank_length + L * dp - cfg.ledge_length) / dp - 1e-9))
-        self.n_right_y = int(math.ceil(cfg.tank_height / dp - 1e-9))
-        self.tank_length = cfg.tank_length
-        self.n_fluid = self.n_res_x * self.n_res_y + self.n_pool_x * self.n_pool_y
-        blocks = [self.n_shelf_x * L, L * self.n_face, L * self.n_back, self.n_floor_x * L, L * self.n_right_y]
-        self.n_wall = int(sum(blocks))
+        if self.inflow:
+            self.n_y = int(round(cfg.inflow_depth / dp))  # rows of the entering stream
+            self.n_buf = int(math.ceil(cutoff / dp - 1e-9)) + 1  # buffer columns: a full kernel support
+            self.n_chan_x = int(round(cfg.ledge_length / dp)) - self.n_buf
+            self.n_res_x = self.n_res_y = 0
+            self.n_pool_y = int(round(cfg.weir_height / dp))
+            n_cols = int(math.ceil(cfg.inflow_velocity * cfg.t_end / dp - 1e-9)) + 1
+            self.n_reserve = int(math.ceil(cfg.inflow_reserve * n_cols * self.n_y - 1e-9))
+            self.n_back = int(math.ceil((cfg.inflow_depth + 0.1) / dp))
+            self.n_right_y = int(math.ceil(cfg.weir_height / dp - 1e-9))
+            self.blocks = [("buffer", self.n_buf * self.n_y), ("channel", self.n_chan_x * self.n_y),
+                           ("pool", self.n_pool_x * self.n_pool_y), ("reserve", self.n_reserve)]
+        else:
+            self.n_res_x = int(round(cfg.reservoir_width / dp))
+            self.n_res_y = int(round(cfg.reservoir_height / dp))
+            self.n_pool_y = int(round(cfg.pool_depth / dp))
+            self.n_back = int(math.ceil((cfg.reservoir_height + 0.1) / dp))
+            self.n_right_y = int(math.ceil(cfg.tank_height / dp - 1e-9))
+            self.blocks = [("reservoir", self.n_res_x * self.n_res_y), ("pool", self.n_pool_x * self.n_pool_y)]
+        self.n_fluid = int(sum(n for _, n in self.blocks))
+        walls = [self.n_shelf_x * L, L * self.n_face, L * self.n_back, self.n_floor_x * L, L * self.n_right_y]
+        self.n_wall = int(sum(walls))
         self.n = self.n_fluid + self.n_wall
         # Index of the first top-row shelf particle: its y is H - dp/2 (used to read H back from a state).
         self.i_shelf = self.n_fluid
         # Physical -> box offsets: x margin for the back wall, y margin for the face's basement.
         margin = L * dp + cutoff
         self.origin = np.array([margin, margin + cfg.height_max + L * dp])
-        y_top = max(cfg.tank_height, cfg.height_max + self.n_back * dp, cfg.height_max + cfg.reservoir_height)
-        self.box = (float(cfg.tank_length + 2 * margin), float(self.origin[1] + y_top + 0.25 + cutoff))
+        if self.inflow:
+            y_top = max(cfg.weir_height, cfg.height_max + self.n_back * dp)
+        else:
+            y_top = max(cfg.tank_height, cfg.height_max + self.n_back * dp, cfg.height_max + cfg.reservoir_height)
+        box_y = float(self.origin[1] + y_top + 0.25 + cutoff)
+        x_right = cfg.tank_length + margin
+        if self.inflow:
+            # outlet: fluid past the weir's outer face is parked in the reserve lot, a lattice of one slot per fluid
+            # row, more than a cutoff + skin right of the weir (no pair between parked and flowing particles)
+            self.x_out = cfg.tank_length + L * dp
+            self.x_lot = self.x_out + 2.0 * (cutoff + 0.3 * dp)
+            self.y_lot = -float(self.origin[1]) + cutoff + dp
+            self.n_lot_y = int(math.floor((box_y - 2.0 * (cutoff + dp)) / dp))
+            self.n_lot_x = int(math.ceil(self.n_fluid / self.n_lot_y))
+            x_right = self.x_lot + self.n_lot_x * dp + cutoff + dp
+        self.box = (float(self.origin[0] + x_right), box_y)
 
-    def fluid_physical(self, H):
-        """(n_fluid, 2) physical positions and depths below the local free surface."""
+    def fluid_status(self):
+        """(n_fluid,) int8 initial status: 0 parked (reserve), 1 inflow buffer, 2 flowing."""
+        return np.concatenate([np.full(n, {"reserve": 0, "buffer": 1}.get(name, 2), np.int8)
+                               for name, n in self.blocks])
+
+    def lot_physical(self):
+        """(n_fluid, 2) physical parking slot of every fluid row (inflow feed)."""
+        i = np.arange(self.n_fluid)
+        return np.stack([self.x_lot + self.dp * (i // self.n_lot_y + 0.5),
+                         self.y_lot + self.dp * (i % self.n_lot_y + 0.5)], -1)
+
+    def fluid_physical(self, H, u_in: float = 0.0, d_in: float = 0.0):
+        """(n_fluid, 2) physical positions, depths below the local free surface, (n_fluid, 2) initial velocities."""
         dp = self.dp
-        ix, iy = np.meshgrid(np.arange(self.n_res_x), np.arange(self.n_res_y), indexing="ij")
-        rx, ry = dp * (ix.ravel() + 0.5), dp * (iy.ravel() + 0.5)
-        px, py = np.meshgrid(np.arange(self.n_pool_x), np.arange(self.n_pool_y), indexing="ij")
-        qx, qy = self.x_edge + dp * (px.ravel() + 0.5), dp * (py.ravel() + 0.5)
-        x = jnp.concatenate([jnp.asarray(rx), jnp.asarray(qx)])
-        y = jnp.concatenate([H + jnp.asarray(ry), jnp.asarray(qy)])
-        depth = np.concatenate([self.n_res_y * dp - ry, self.n_pool_y * dp - qy])
-        return jnp.stack([x, y], -1), depth
+
+        def lattice(nx, ny, x0, y0, y_h, depth, u):
+            ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+            x, y = x0 + dp * (ix.ravel() + 0.5), y0 + dp * (iy.ravel() + 0.5)
+            vel = np.zeros((x.size, 2))
+            vel[:, 0] = u
+            return jnp.asarray(x), jnp.asarray(y) + (H if y_h else 0.0), depth - (y - y0), vel
+
+        if self.inflow:
+            parts = [lattice(self.n_buf, self.n_y, 0.0, 0.0, True, d_in, u_in),
+                     lattice(self.n_chan_x, self.n_y, self.n_buf * dp, 0.0, True, d_in, u_in),
+                     lattice(self.n_pool_x, self.n_pool_y, self.x_edge, 0.0, False, self.n_pool_y * dp, 0.0)]
+            lot = self.lot_physical()[self.n_fluid - self.n_reserve:]
+            parts.append((jnp.asarray(lot[:, 0]), jnp.asarray(lot[:, 1]), np.zeros(len(lot)), np.zeros((len(lot), 2))))
+        else:
+            parts = [lattice(self.n_res_x, self.n_res_y, 0.0, 0.0, True, self.n_res_y * dp, 0.0),
+                     lattice(self.n_pool_x, self.n_pool_y, self.x_edge, 0.0, False, self.n_pool_y * dp, 0.0)]
+        x = jnp.concatenate([q[0] for q in parts])
+        y = jnp.concatenate([q[1] for q in parts])
+        depth = np.concatenate([q[2] for q in parts])
+        vel = np.concatenate([q[3] for q in parts])
+        return jnp.stack([x, y], -1), depth, vel
 
     def walls_physical(self, H):
         """(n_wall, 2) physical positions and (n_wall, 2) inward normals (repulsive walls)."""
@@ -178,7 +251,10 @@ def physics_for(cfg: WaterfallConfig):
 
 
 def v_ref_of(cfg: WaterfallConfig) -> float:
-    """Largest free-fall speed of any member: from the reservoir top at height_max to the floor."""
+    """Largest free-fall speed of any member: from the top of the water on the ledge at height_max to the floor
+    (inflow: starting at the inflow speed)."""
+    if cfg.feed == "inflow":
+        return math.sqrt(cfg.inflow_velocity ** 2 + 2.0 * cfg.g * (cfg.height_max + cfg.inflow_depth))
     return math.sqrt(2.0 * cfg.g * (cfg.height_max + cfg.reservoir_height))
 
 
@@ -209,9 +285,10 @@ class Waterfall:
         self.layout = Layout(self.rcfg, self.physics.cutoff)
         self.dtype = jnp.dtype(cfg.dtype)
         self.spec = NeighborSpec(box=self.layout.box, cutoff=self.physics.cutoff, skin=0.3 * cfg.dp)
-        self.model = make_model(self.physics, self.spec,
-                                self.make_outside(cfg.height if outside_height is None else outside_height),
-                                n_fluid=self.layout.n_fluid)
+        self.engine = make_model(self.physics, self.spec,
+                                 self.make_outside(cfg.height if outside_height is None else outside_height),
+                                 n_fluid=self.layout.n_fluid)
+        self.model = self.with_feed(self.engine)
         self.mass = cfg.rho0 * cfg.dp ** 2
         is_fluid = np.arange(self.layout.n) < self.layout.n_fluid
         _, normal = self.layout.walls_physical(0.0)
@@ -224,31 +301,159 @@ class Waterfall:
         self.n_steps = int(math.ceil(cfg.t_end / float(params_for(cfg, self.physics).dt) - 1e-9))
 
     def make_outside(self, H):
-        """Fluid inside a wall: more than one spacing past its surface, i.e. beyond the first wall layer."""
+        """Fluid inside a wall: more than one spacing past its surface, i.e. beyond the first wall layer.
+        Inflow feed: the right wall is the weir (up to weir_height), and the reserve lot right of it is no wall."""
         lay, dp = self.layout, self.cfg.dp
         ox, oy = lay.origin
         x_e, L = lay.x_edge, lay.tank_length
+        weir, x_lot = self.cfg.weir_height, getattr(lay, "x_lot", None)
 
         def outside(x):
             px, py = x[:, 0] - ox, x[:, 1] - oy
-            return (py < -dp) | (px > L + dp) | (px < -dp) | ((px < x_e - dp) & (py < H - dp))
+            if not lay.inflow:
+                return (py < -dp) | (px > L + dp) | (px < -dp) | ((px < x_e - dp) & (py < H - dp))
+            tank = (py < -dp) | ((px > L + dp) & (py < weir - dp)) | (px < -dp) | ((px < x_e - dp) & (py < H - dp))
+            return tank & (px < x_lot - dp)
         return outside
+
+    # ------------------------------------------------------------------------------------- open boundaries
+
+    def feed(self, new: State, old: State, p) -> State:
+        """Inflow and outflow after one SPH step (inflow feed; fixed shapes, status per particle, 0 parked,
+        1 buffer, 2 flowing):
+
+        1. buffer particles (a lattice ``n_buf`` columns wide against the back wall, ``inflow_depth`` deep on the
+           ledge) move rigidly at the inflow speed U with the hydrostatic density of their depth;
+        2. a buffer column that reaches x_rel = (n_buf + 1/2) dp is released (status 2) and one column of
+           ``n_y`` parked particles (lowest rank among the parked) is placed one dp behind the last column;
+        3. flowing fluid past the weir's outer face x_out is parked: put on its own slot in the reserve lot
+           (zero velocity, rho0), more than a cutoff from everything else.
+        The buffer moves at a speed that does not depend on H and new columns are placed at y = H + (k + 1/2) dp,
+        so release and spawn times do not depend on H and positions stay affine in H (jvp and grad through them).
+        ``ledger`` accumulates the released particles' energy m (g y + U^2/2) and the parked ones' m (g y + v^2/2)
+        (J/m).  Source: buffer-zone inlets of Federico et al. 2012 / Tafuni et al. 2018, simplified to one
+        prescribed velocity."""
+        lay, cfg = self.layout, self.cfg
+        dp, nf = lay.dp, lay.n_fluid
+        dt_ = old.pos.dtype
+        org = jnp.asarray(lay.origin, dt_)
+        st = old.status[:nf]
+        u = jnp.asarray([cfg.inflow_velocity, 0.0], dt_)
+        H = self.height_of(old)
+        m = p.rho0 * dp ** 2
+        pos, vel = new.pos[:nf], new.vel[:nf]
+        tol = 1e-3 * dp
+
+        def energy(x, v):
+            return m * (p.g * (x[:, 1] - org[1]) + 0.5 * jnp.sum(v * v, -1))
+
+        buf = (st == 1)[:, None]
+        pos = jnp.where(buf, old.pos[:nf] + p.dt * u, pos)
+        vel = jnp.where(buf, u, vel)
+        px = pos[:, 0] - org[0]
+        released = (st == 1) & (px >= (lay.n_buf + 0.5) * dp - tol)
+        st = jnp.where(released, 2, st).astype(jnp.int8)
+        e_in = jnp.sum(jnp.where(released, energy(pos, vel), 0.0))
+        gone = (st == 2) & (px > lay.x_out)
+        e_out = jnp.sum(jnp.where(gone, energy(pos, vel), 0.0))
+        st = jnp.where(gone, 0, st).astype(jnp.int8)
+        x_back = jnp.min(jnp.where(st == 1, px, jnp.inf))
+        need = x_back >= 1.5 * dp - tol
+        parked = st == 0
+        rank = jnp.cumsum(parked) - 1
+        take = parked & (rank < lay.n_y) & need
+        k = jnp.clip(rank, 0, lay.n_y - 1).astype(dt_)
+        spawn = jnp.stack([jnp.broadcast_to(x_back - dp, k.shape), H + (k + 0.5) * dp], -1) + org
+        pos = jnp.where(take[:, None], spawn.astype(dt_), pos)
+        vel = jnp.where(take[:, None], u, vel)
+        st = jnp.where(take, 1, st).astype(jnp.int8)
+        parked = (st == 0)[:, None]
+        pos = jnp.where(parked, jnp.asarray(lay.lot_physical(), dt_) + org, pos)
+        vel = jnp.where(parked, 0.0, vel)
+        full = lambda a, b: jnp.concatenate([a.astype(b.dtype), b[nf:]])
+        rho = new.rho
+        if rho is not None:
+            depth = cfg.inflow_depth - (pos[:, 1] - org[1] - H)
+            r_f = jnp.where(st == 1, eos.density(self.physics.eos, p.rho0 * p.g * depth, p), rho[:nf])
+            r_f = jnp.where(st == 0, p.rho0, r_f)
+            rho = full(r_f, rho)
+        status = jnp.concatenate([st, old.status[nf:]])
+        ledger = old.ledger + jnp.stack([e_in, e_out]).astype(old.ledger.dtype)
+        return State(full(pos, new.pos), full(vel, new.vel), rho, status, ledger)
+
+    def with_feed(self, engine, rows=None):
+        """The model with ``feed`` after each step and the INFLOW flag in its check (inflow feed; else
+        ``engine``).  ``rows`` (B, N): a tiled state of B members (member b's particles at rows[b]; its ledger
+        at ledger[b]); the feed then runs per member (vmap)."""
+        if not self.layout.inflow:
+            return engine
+        lay = self.layout
+        n_buffer = lay.n_buf * lay.n_y
+        if rows is None:
+            feed = self.feed
+        else:
+            rows = jnp.asarray(rows)
+            flat = rows.reshape(-1)
+
+            def pick(s):
+                return State(s.pos[rows], s.vel[rows], None if s.rho is None else s.rho[rows], s.status[rows],
+                             s.ledger)
+
+            def feed(new, old, p):
+                f = jax.vmap(self.feed, in_axes=(0, 0, None))(pick(new), pick(old), p)
+                put = lambda full, part: full.at[flat].set(part.reshape((-1,) + part.shape[2:]))
+                return State(put(new.pos, f.pos), put(new.vel, f.vel), None if new.rho is None else put(new.rho, f.rho),
+                             put(old.status, f.status), f.ledger)
+
+        def step(state, nbrs, p, consts):
+            new = engine.step(state, nbrs, p, consts)
+            return feed(new._replace(status=state.status, ledger=state.ledger), state, p)
+
+        def check(state, p, consts):
+            flags, first, crossings = engine.check(state, p, consts)
+            n_buf = jnp.sum(state.status[: lay.n_fluid] == 1) if rows is None else \
+                jnp.min(jnp.sum(state.status[rows[:, : lay.n_fluid]] == 1, -1))
+            dry = n_buf < n_buffer
+            flags = flags | jnp.where(dry, jnp.int32(Flag.INFLOW), 0)
+            first = jnp.where(dry & (first < 0), 0, first)
+            return flags, first, crossings
+
+        return engine._replace(step=step, check=check)
 
     def params(self, H=None) -> SPHParams:
         return SPHParams(*(jnp.asarray(v, self.dtype) for v in params_for(self.cfg, self.physics, H)))
 
     def initial_state(self, H) -> State:
-        """State at t = 0 as a jnp function of (a possibly traced) H; positions in box coordinates."""
+        """State at t = 0 as a jnp function of (a possibly traced) H; positions in box coordinates.  Inflow feed:
+        the buffer and the stream on the ledge move at the inflow speed, the reserve sits parked in its lot."""
         H = jnp.asarray(H, self.dtype)
-        lay = self.layout
-        fluid, depth = lay.fluid_physical(H)
+        lay, cfg = self.layout, self.cfg
+        fluid, depth, vel = lay.fluid_physical(H, cfg.inflow_velocity, cfg.inflow_depth)
         walls, _ = lay.walls_physical(H)
         pos = jnp.concatenate([fluid, walls]).astype(self.dtype) + jnp.asarray(lay.origin, self.dtype)
+        vel = jnp.asarray(np.concatenate([vel, np.zeros((lay.n_wall, 2))]), self.dtype)
         p = params_for(self.cfg, self.physics, H)
         d = np.concatenate([depth, np.zeros(lay.n_wall)])
         rho = eos.density(self.physics.eos, p.rho0 * p.g * jnp.asarray(d, self.dtype), p)
         rho = jnp.where(self.consts.is_fluid, rho, self.cfg.rho0).astype(self.dtype)
-        return State(pos, jnp.zeros_like(pos), rho if self.physics.density == "continuity" else None)
+        rho = rho if self.physics.density == "continuity" else None
+        if not lay.inflow:
+            return State(pos, vel, rho)
+        status = jnp.asarray(np.concatenate([lay.fluid_status(), np.full(lay.n_wall, 2, np.int8)]))
+        return State(pos, vel, rho, status, jnp.zeros((2,), self.dtype))
+
+    def active(self, state: State, consts: Consts):
+        """(N,) bool: flowing fluid (the buffer and the parked reserve excluded)."""
+        if state.status is None:
+            return consts.is_fluid
+        return consts.is_fluid & (state.status == 2)
+
+    def inflow_work(self, t):
+        """Pressure work of the inlet on the fluid, rho0 g U d^2 / 2 per second (hydrostatic buffer), J/m."""
+        c = self.cfg
+        if not self.layout.inflow:
+            return 0.0 * np.asarray(t)
+        return 0.5 * c.rho0 * c.g * c.inflow_velocity * c.inflow_depth ** 2 * np.asarray(t)
 
     def height_of(self, state: State):
         """H read back from the state (the top shelf row sits at H - dp/2; walls never move): differentiable."""
@@ -264,7 +469,9 @@ class Waterfall:
 
     def observer(self):
         """observe(state, params, consts) -> per-step scalars (J/m): E_zone (hard box), E_zone_smooth (window
-        ``window_dp`` dp), E_total (all fluid), E_kin, E_elastic, n_zone.  H is read from the state."""
+        ``window_dp`` dp), E_total (all flowing fluid), E_kin, E_elastic, n_zone; inflow feed also E_in, E_out
+        (cumulative energy released from the buffer and parked at the outlet) and n_flowing.  H is read from the
+        state."""
         from jaxsph import observables as ob
         lay, cfg, m = self.layout, self.cfg, self.mass
         org = jnp.asarray(lay.origin, self.dtype)
@@ -275,7 +482,7 @@ class Waterfall:
             H = self.height_of(state)
             pos = state.pos - org
             rect = self.zone(H)
-            fl = consts.is_fluid
+            fl = self.active(state, consts)
             wh = ob.box_weight(pos, rect)
             out = {"E_zone": ob.mechanical_energy(pos, state.vel, fl, m, p.g, 0.0, wh),
                    "E_zone_smooth": ob.zone_energy(pos, state.vel, fl, m, p.g, rect, 0.0, width),
@@ -284,15 +491,22 @@ class Waterfall:
                    "n_zone": jnp.sum(jnp.where(fl, wh, 0.0))}
             if state.rho is not None:
                 out["E_elastic"] = ob.elastic_energy(state.rho, fl, m, p, kind)
+            if state.ledger is not None:
+                out["E_in"], out["E_out"] = state.ledger[0], state.ledger[1]
+                out["n_flowing"] = jnp.sum(fl.astype(pos.dtype))
             return out
         return observe
 
     def meta(self):
         lay = self.layout
-        return dict(origin=lay.origin.tolist(), n_fluid=lay.n_fluid, n_wall=lay.n_wall, n_particles=lay.n,
-                    wall_layers=lay.layers, box=list(lay.box), v_ref=v_ref_of(self.rcfg), mass=self.mass,
-                    reservoir=[lay.n_res_x, lay.n_res_y], pool=[lay.n_pool_x, lay.n_pool_y],
-                    n_face=lay.n_face, x_edge=lay.x_edge)
+        out = dict(origin=lay.origin.tolist(), n_fluid=lay.n_fluid, n_wall=lay.n_wall, n_particles=lay.n,
+                   wall_layers=lay.layers, box=list(lay.box), v_ref=v_ref_of(self.rcfg), mass=self.mass,
+                   reservoir=[lay.n_res_x, lay.n_res_y], pool=[lay.n_pool_x, lay.n_pool_y],
+                   n_face=lay.n_face, x_edge=lay.x_edge, feed=self.cfg.feed, fluid_blocks=dict(lay.blocks))
+        if lay.inflow:
+            out.update(n_buffer_columns=lay.n_buf, n_stream_rows=lay.n_y, n_reserve=lay.n_reserve, x_out=lay.x_out,
+                       lot=[lay.n_lot_x, lay.n_lot_y], inflow_rate_m2_per_s=self.cfg.inflow_velocity * lay.n_y * lay.dp)
+        return out
 
 
 def build(cfg: WaterfallConfig) -> Setup:
