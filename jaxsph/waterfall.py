@@ -62,21 +62,35 @@ def _frame_fields(wf: Waterfall):
     return fields
 
 
-def _limits(wf: Waterfall):
-    c = wf.cfg
-    dpL = wf.layout.layers * c.dp
-    return (-dpL - 0.02, c.tank_length + dpL + 0.02), (-dpL - 0.02, max(c.tank_height, c.height + c.reservoir_height) + 0.05)
+def _limits(wf: Waterfall, lot: bool = False):
+    c, lay = wf.cfg, wf.layout
+    dpL = lay.layers * c.dp
+    x1 = (lay.x_lot + lay.n_lot_x * c.dp + 0.02) if (lot and lay.inflow) else c.tank_length + dpL + 0.02
+    top = c.height + (0.3 if lay.inflow else c.reservoir_height + 0.05)
+    if not lay.inflow:
+        top = max(c.tank_height + 0.05, top)
+    y0 = (lay.y_lot - 0.02) if (lot and lay.inflow) else -dpL - 0.02
+    if lot and lay.inflow:
+        top = max(top, lay.y_lot + lay.n_lot_y * c.dp + 0.02)
+    return (-dpL - 0.02, x1), (y0, top)
 
 
 def geometry_figure(path, overrides: Optional[dict] = None, height: Optional[float] = None) -> Path:
-    """docs/waterfall_geometry.png: the initial particles with the calculation zone outlined."""
+    """docs/waterfall_geometry.png: the initial particles with the calculation zone outlined (inflow feed: the
+    whole box, coloured by status: parked reserve, inflow buffer, flowing water)."""
     cfg = make_config(overrides)
     H = cfg.height if height is None else height
     wf = Waterfall(cfg)
     s = wf.initial_state(H)
-    xl, yl = _limits(wf)
     lay = wf.layout
+    xl, yl = _limits(wf, lot=True)
     title = (f"waterfall H = {H} m, dp = {cfg.dp} m: {lay.n_fluid} fluid, {lay.n_wall} wall ({lay.layers} layers)")
+    if lay.inflow:
+        return plot_particles(path, wf.to_physical(s.pos), color=np.asarray(s.status, float), cmap="viridis",
+                              clabel="status: 0 parked reserve, 1 inflow buffer, 2 flowing",
+                              is_fluid=np.asarray(wf.consts.is_fluid), rect=wf.zone(H), xlim=xl, ylim=yl,
+                              title=title + f"; inflow {cfg.inflow_velocity} m/s x {cfg.inflow_depth} m",
+                              figsize=(10.0, 7.5))
     return plot_particles(path, wf.to_physical(s.pos), color=np.asarray(s.rho), clabel="density (kg/m$^3$)",
                           is_fluid=np.asarray(wf.consts.is_fluid), rect=wf.zone(H), xlim=xl, ylim=yl,
                           title=title, figsize=(9.0, 5.5))
@@ -498,11 +512,16 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
     o = raw["obs"]
     e_mean = o["E_zone"].mean(-1)
     e_smooth = o["E_zone_smooth"].mean(-1)
+    t_all = raw["dt"] * np.arange(1, raw["n_steps"] + 1)
+    steady = t_all >= STEADY_FROM_S
+    e_steady = o["E_zone"][:, steady].mean(-1) if steady.any() else np.full(len(e_mean), np.nan)
     res = {"case": "waterfall_sweep", "heights": [float(h) for h in raw["heights"]],
            "E_mean": [float(v) for v in e_mean], "E_mean_smooth": [float(v) for v in e_smooth],
            "smooth_minus_hard": [float(a - b) for a, b in zip(e_smooth, e_mean)],
            "slope_J_per_m": _slope(raw["heights"], e_mean),
            "slope_smooth_J_per_m": _slope(raw["heights"], e_smooth),
+           "steady_from_s": STEADY_FROM_S, "E_mean_steady": [float(v) for v in e_steady],
+           "slope_steady_J_per_m": _slope(raw["heights"], e_steady), "feed": wf.cfg.feed,
            "dE_dH_autodiff": [float(v) for v in raw["dobs"]["E_zone_smooth"].mean(-1)] if raw["dobs"] else None,
            "dE_dH_fd": None, "fd_step": fd_step,
            "paper": {k: PAPER[k] for k in ("heights", "E_mean", "slope_J_per_m")},

@@ -77,14 +77,17 @@ def main(argv=None):
 
 
 def _table(r):
-    print(f"  {'H (m)':>7} {'E_mean':>9} {'E_smooth':>9} {'dE/dH AD':>9} {'dE/dH FD':>9}  health")
+    print(f"  {'H (m)':>7} {'E_mean':>9} {'E_steady':>9} {'E_smooth':>9} {'dE/dH AD':>9} {'dE/dH FD':>9}  health")
     ad = r["dE_dH_autodiff"] or [float("nan")] * len(r["heights"])
     fd = r["dE_dH_fd"] or [float("nan")] * len(r["heights"])
-    for h, e, es, a, f, hl in zip(r["heights"], r["E_mean"], r["E_mean_smooth"], ad, fd, r["health"]):
-        print(f"  {h:7.4f} {e:9.3f} {es:9.3f} {a:9.3f} {f:9.3f}  {hl['fatal'] if hl['fatal_step'] >= 0 else 'ok'}")
+    for h, e, et, es, a, f, hl in zip(r["heights"], r["E_mean"], r["E_mean_steady"], r["E_mean_smooth"], ad, fd,
+                                      r["health"]):
+        print(f"  {h:7.4f} {e:9.3f} {et:9.3f} {es:9.3f} {a:9.3f} {f:9.3f}  "
+              f"{hl['fatal'] if hl['fatal_step'] >= 0 else 'ok'}")
     mem = f"memory {r['batch_memory_mb']:.0f} MB" if r.get("batch_memory_mb") else \
         f"peak RSS {r.get('peak_rss_mb', float('nan')):.0f} MB"
-    print(f"  slope {r['slope_J_per_m']:.2f} J/m per m (001: 24.4); wall {r['wall_time_s']:.1f} s; {mem} "
+    print(f"  slope {r['slope_J_per_m']:.2f} J/m per m (t >= {r['steady_from_s']} s: {r['slope_steady_J_per_m']:.2f}; "
+          f"001: 24.4); wall {r['wall_time_s']:.1f} s; {mem} "
           f"({r.get('batching', 'vmap')})", flush=True)
 
 
