@@ -440,7 +440,7 @@ def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01
 
     spec = NeighborSpec(box=(B * Lx, float(lay.box[1])), cutoff=wf.spec.cutoff, skin=wf.spec.skin)
     model = wf.with_feed(make_model(wf.physics, spec, outside, n_fluid=B * nf, check_box=tuple(lay.box),
-                                    search_pos=lambda x: x + offset_j), rows=rows)
+                                    search_pos=lambda x: x + offset_j), members=B)
     normal = None
     if wf.consts.normal is not None:
         normal = jnp.zeros((B * n, 2), dt_).at[rows_j.ravel()].set(jnp.tile(wf.consts.normal, (B, 1)))

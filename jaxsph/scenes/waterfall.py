@@ -333,22 +333,29 @@ class Waterfall:
         ``ledger`` accumulates the released particles' energy m (g y + U^2/2) and the parked ones' m (g y + v^2/2)
         (J/m).  Source: buffer-zone inlets of Federico et al. 2012 / Tafuni et al. 2018, simplified to one
         prescribed velocity."""
+        nf = self.layout.n_fluid
+        rho = None if new.rho is None else new.rho[:nf]
+        pos, vel, r_f, st, ledger = self.feed_fluid(new.pos[:nf], new.vel[:nf], rho, old.status[:nf], old.pos[:nf],
+                                                    self.height_of(old), old.ledger, p)
+        full = lambda a, b: jnp.concatenate([a.astype(b.dtype), b[nf:]])
+        return State(full(pos, new.pos), full(vel, new.vel), None if rho is None else full(r_f, new.rho),
+                     full(st, old.status), ledger)
+
+    def feed_fluid(self, pos, vel, rho, st, old_pos, H, ledger, p):
+        """``feed`` on the fluid rows only: (pos, vel, rho, status, ledger) after the open boundaries."""
         lay, cfg = self.layout, self.cfg
-        dp, nf = lay.dp, lay.n_fluid
-        dt_ = old.pos.dtype
+        dp = lay.dp
+        dt_ = old_pos.dtype
         org = jnp.asarray(lay.origin, dt_)
-        st = old.status[:nf]
         u = jnp.asarray([cfg.inflow_velocity, 0.0], dt_)
-        H = self.height_of(old)
         m = p.rho0 * dp ** 2
-        pos, vel = new.pos[:nf], new.vel[:nf]
         tol = 1e-3 * dp
 
         def energy(x, v):
             return m * (p.g * (x[:, 1] - org[1]) + 0.5 * jnp.sum(v * v, -1))
 
         buf = (st == 1)[:, None]
-        pos = jnp.where(buf, old.pos[:nf] + p.dt * u, pos)
+        pos = jnp.where(buf, old_pos + p.dt * u, pos)
         vel = jnp.where(buf, u, vel)
         px = pos[:, 0] - org[0]
         released = (st == 1) & (px >= (lay.n_buf + 0.5) * dp - tol)
@@ -370,40 +377,39 @@ class Waterfall:
         parked = (st == 0)[:, None]
         pos = jnp.where(parked, jnp.asarray(lay.lot_physical(), dt_) + org, pos)
         vel = jnp.where(parked, 0.0, vel)
-        full = lambda a, b: jnp.concatenate([a.astype(b.dtype), b[nf:]])
-        rho = new.rho
         if rho is not None:
             depth = cfg.inflow_depth - (pos[:, 1] - org[1] - H)
-            r_f = jnp.where(st == 1, eos.density(self.physics.eos, p.rho0 * p.g * depth, p), rho[:nf])
-            r_f = jnp.where(st == 0, p.rho0, r_f)
-            rho = full(r_f, rho)
-        status = jnp.concatenate([st, old.status[nf:]])
-        ledger = old.ledger + jnp.stack([e_in, e_out]).astype(old.ledger.dtype)
-        return State(full(pos, new.pos), full(vel, new.vel), rho, status, ledger)
+            rho = jnp.where(st == 1, eos.density(self.physics.eos, p.rho0 * p.g * depth, p), rho)
+            rho = jnp.where(st == 0, p.rho0, rho)
+        ledger = ledger + jnp.stack([e_in, e_out]).astype(ledger.dtype)
+        return pos, vel, rho, st, ledger
 
-    def with_feed(self, engine, rows=None):
+    def with_feed(self, engine, members=None):
         """The model with ``feed`` after each step and the INFLOW flag in its check (inflow feed; else
-        ``engine``).  ``rows`` (B, N): a tiled state of B members (member b's particles at rows[b]; its ledger
-        at ledger[b]); the feed then runs per member (vmap)."""
+        ``engine``).  ``members`` B: a tiled state (``sweep_tiled``: the fluid rows of all B members first, member
+        b's at [b n_fluid, (b+1) n_fluid), then the wall rows, member b's at B n_fluid + b n_wall ...; ledger
+        (B, 2)); the feed then runs per member on reshaped fluid blocks (vmap, no gather)."""
         if not self.layout.inflow:
             return engine
         lay = self.layout
+        nf, nw = lay.n_fluid, lay.n_wall
         n_buffer = lay.n_buf * lay.n_y
-        if rows is None:
+        if members is None:
             feed = self.feed
         else:
-            rows = jnp.asarray(rows)
-            flat = rows.reshape(-1)
-
-            def pick(s):
-                return State(s.pos[rows], s.vel[rows], None if s.rho is None else s.rho[rows], s.status[rows],
-                             s.ledger)
+            B = int(members)
+            shelf = B * nf + nw * np.arange(B)  # each member's first shelf particle (its y is H - dp/2)
+            vfeed = jax.vmap(self.feed_fluid, in_axes=(0, 0, 0, 0, 0, 0, 0, None))
 
             def feed(new, old, p):
-                f = jax.vmap(self.feed, in_axes=(0, 0, None))(pick(new), pick(old), p)
-                put = lambda full, part: full.at[flat].set(part.reshape((-1,) + part.shape[2:]))
-                return State(put(new.pos, f.pos), put(new.vel, f.vel), None if new.rho is None else put(new.rho, f.rho),
-                             put(old.status, f.status), f.ledger)
+                blk = lambda x: x[: B * nf].reshape((B, nf) + x.shape[1:])
+                H = old.pos[shelf, 1] - float(lay.origin[1]) + 0.5 * lay.dp
+                rho = None if new.rho is None else blk(new.rho)
+                pos, vel, r_f, st, ledger = vfeed(blk(new.pos), blk(new.vel), rho, blk(old.status), blk(old.pos), H,
+                                                  old.ledger, p)
+                full = lambda a, b: jnp.concatenate([a.reshape((B * nf,) + a.shape[2:]).astype(b.dtype), b[B * nf:]])
+                return State(full(pos, new.pos), full(vel, new.vel), None if rho is None else full(r_f, new.rho),
+                             full(st, old.status), ledger)
 
         def step(state, nbrs, p, consts):
             new = engine.step(state, nbrs, p, consts)
@@ -411,8 +417,10 @@ class Waterfall:
 
         def check(state, p, consts):
             flags, first, crossings = engine.check(state, p, consts)
-            n_buf = jnp.sum(state.status[: lay.n_fluid] == 1) if rows is None else \
-                jnp.min(jnp.sum(state.status[rows[:, : lay.n_fluid]] == 1, -1))
+            if members is None:
+                n_buf = jnp.sum(state.status[:nf] == 1)
+            else:
+                n_buf = jnp.min(jnp.sum(state.status[: int(members) * nf].reshape(int(members), nf) == 1, -1))
             dry = n_buf < n_buffer
             flags = flags | jnp.where(dry, jnp.int32(Flag.INFLOW), 0)
             first = jnp.where(dry & (first < 0), 0, first)
