@@ -175,3 +175,26 @@ def test_inflow_zone_energy_rises_with_height():
     r = sweep_waterfall([0.35, 0.55], dict(COARSE, t_end=0.6), None, fd_step=0.0, progress=False, autodiff=False)
     e = r["E_mean"]
     assert e[1] > e[0] and r["slope_J_per_m"] > 0
+
+
+def test_inflow_run_resumes_bit_for_bit(tmp_path):
+    """The open-boundary status and the energy ledger are part of the checkpoint: a run stopped after a checkpoint
+    and resumed ends bit for bit where an uninterrupted run ends."""
+    from jaxsph.run import simulate
+    wf = Waterfall(WaterfallConfig(dp=0.025, t_end=0.08, height=0.5))
+    p, s0 = wf.params(), wf.initial_state(0.5)
+
+    def run(n, **kw):
+        return simulate(wf.model, p, s0, wf.consts, n, observe=wf.observer(), progress=False, chunk=50,
+                        segment_steps=150, **kw)
+    full = run(wf.n_steps)
+    ck = tmp_path / "ck.npz"
+    run(300, checkpoint_path=ck)
+    z = np.load(ck)
+    assert int(z["k"]) == 300 and {"state.status", "state.ledger"} <= set(z.files)
+    resumed = run(wf.n_steps, checkpoint_path=ck, resume=True)
+    for k in ("pos", "vel", "rho", "status", "ledger"):
+        x, y = np.asarray(getattr(full.state, k)), np.asarray(getattr(resumed.state, k))
+        assert x.dtype == y.dtype and np.array_equal(x, y), k
+    assert float(full.state.ledger[0]) > 0  # columns were released before and after the checkpoint
+    np.testing.assert_array_equal(np.asarray(full.observables["E_in"]), np.asarray(resumed.observables["E_in"]))
