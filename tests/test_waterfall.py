@@ -151,11 +151,24 @@ def test_inflow_outlet_parks_and_books_the_energy():
     v = np.array([0.7, -0.2])
     s = s._replace(pos=s.pos.at[i].set(x + org), vel=s.vel.at[i].set(v))
     out = wf.feed(s, s, p)
-    assert int(out.status[i]) == 0
-    np.testing.assert_allclose(np.asarray(out.pos[i]), lay.lot_physical()[i] + org, rtol=0, atol=1e-5)
-    assert float(jnp.abs(out.vel[i]).max()) == 0.0 and float(out.rho[i]) == pytest.approx(cfg_rho0(wf))
+    # booked as outflow at once, left where it is (status 3) until the next column spawns
     want = float(wf.mass) * (wf.cfg.g * 0.05 + 0.5 * float(v @ v))
-    assert float(out.ledger[1]) == pytest.approx(want, rel=1e-5)
+    assert int(out.status[i]) == 3 and float(out.ledger[1]) == pytest.approx(want, rel=1e-5)
+    assert float(wf.observer()(out, p, wf.consts)["n_flowing"]) == float(np.sum(np.asarray(s.status)[: lay.n_fluid] == 2)) - 1
+    np.testing.assert_allclose(np.asarray(out.pos[i]), x + org, rtol=0, atol=1e-5)
+    # a spawn step (the buffer's last column one dp in) parks it on its own slot with zero velocity and rho0
+    buf = np.asarray(out.status) == 1
+    shifted = out._replace(pos=jnp.where(jnp.asarray(buf)[:, None], out.pos + jnp.asarray([lay.dp, 0.0]), out.pos))
+    out2 = wf.feed(shifted, shifted, p)
+    # ... and, having the lowest index among the parked, it is reused at once as the new column's bottom particle
+    assert int(out2.status[i]) == 1 and int(np.sum(np.asarray(out2.status) == 1)) == lay.n_buf * lay.n_y
+    np.testing.assert_allclose(np.asarray(out2.pos[i, 1]) - org[1], 0.5 + 0.5 * lay.dp, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(out2.vel[i]), [wf.cfg.inflow_velocity, 0.0], rtol=0, atol=1e-6)
+    j = lay.n_fluid - 1  # the reserve's last particle stays parked on its slot
+    assert int(out2.status[j]) == 0 and float(jnp.abs(out2.vel[j]).max()) == 0.0
+    np.testing.assert_allclose(np.asarray(out2.pos[j]), lay.lot_physical()[j] + org, rtol=0, atol=1e-5)
+    assert float(out2.rho[j]) == pytest.approx(cfg_rho0(wf))
+    assert float(out2.ledger[1]) == pytest.approx(want, rel=1e-5)
 
 
 def cfg_rho0(wf):

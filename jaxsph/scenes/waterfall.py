@@ -174,7 +174,7 @@ class Layout:
         self.box = (float(self.origin[0] + x_right), box_y)
 
     def fluid_status(self):
-        """(n_fluid,) int8 initial status: 0 parked (reserve), 1 inflow buffer, 2 flowing."""
+        """(n_fluid,) int8 initial status: 0 parked (reserve), 1 inflow buffer, 2 flowing (3: left the tank)."""
         return np.concatenate([np.full(n, {"reserve": 0, "buffer": 1}.get(name, 2), np.int8)
                                for name, n in self.blocks])
 
@@ -312,8 +312,8 @@ class Waterfall:
             px, py = x[:, 0] - ox, x[:, 1] - oy
             if not lay.inflow:
                 return (py < -dp) | (px > L + dp) | (px < -dp) | ((px < x_e - dp) & (py < H - dp))
-            tank = (py < -dp) | ((px > L + dp) & (py < weir - dp)) | (px < -dp) | ((px < x_e - dp) & (py < H - dp))
-            return tank & (px < x_lot - dp)
+            weir_wall = (px > L + dp) & (px < lay.x_out) & (py < weir - dp)
+            return (((py < -dp) & (px < lay.x_out)) | weir_wall | (px < -dp) | ((px < x_e - dp) & (py < H - dp)))
         return outside
 
     # ------------------------------------------------------------------------------------- open boundaries
@@ -326,8 +326,11 @@ class Waterfall:
            ledge) move rigidly at the inflow speed U with the hydrostatic density of their depth;
         2. a buffer column that reaches x_rel = (n_buf + 1/2) dp is released (status 2) and one column of
            ``n_y`` parked particles (lowest rank among the parked) is placed one dp behind the last column;
-        3. flowing fluid past the weir's outer face x_out is parked: put on its own slot in the reserve lot
-           (zero velocity, rho0), more than a cutoff from everything else.
+        3. flowing fluid past the weir's outer face x_out leaves the flow (status 3: booked as outflow, no longer
+           counted, still stepped as it falls outside the tank) and is parked at the next spawn step: put on its
+           own slot in the reserve lot (zero velocity, rho0), more than a cutoff from everything else.  Parking
+           only when a column spawns keeps the jumps, each of which forces a neighbour rebuild, to one step in
+           dp / (U dt).
         The buffer moves at a speed that does not depend on H and new columns are placed at y = H + (k + 1/2) dp,
         so release and spawn times do not depend on H and positions stay affine in H (jvp and grad through them).
         ``ledger`` accumulates the released particles' energy m (g y + U^2/2) and the parked ones' m (g y + v^2/2)
@@ -363,9 +366,12 @@ class Waterfall:
         e_in = jnp.sum(jnp.where(released, energy(pos, vel), 0.0))
         gone = (st == 2) & (px > lay.x_out)
         e_out = jnp.sum(jnp.where(gone, energy(pos, vel), 0.0))
-        st = jnp.where(gone, 0, st).astype(jnp.int8)
+        st = jnp.where(gone, 3, st).astype(jnp.int8)
         x_back = jnp.min(jnp.where(st == 1, px, jnp.inf))
         need = x_back >= 1.5 * dp - tol
+        # particles past the outlet keep falling outside the tank and are parked only at a spawn step, which
+        # rebuilds the neighbour list anyway (a jump of one particle forces a rebuild of all)
+        st = jnp.where(need & (st == 3), 0, st).astype(jnp.int8)
         parked = st == 0
         rank = jnp.cumsum(parked) - 1
         take = parked & (rank < lay.n_y) & need

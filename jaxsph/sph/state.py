@@ -11,7 +11,7 @@ class State(NamedTuple):
     """pos (m), vel (m/s; at half steps, 001 eqs. 22-23), rho (kg/m^3; None with summation density).
 
     Open boundaries (the waterfall's inflow/outflow) also carry ``status`` (N,) int8 per particle (0 parked in
-    the reserve pool, 1 inflow buffer, 2 flowing fluid; walls 2) and ``ledger`` (2,) float: the cumulative
+    the reserve pool, 1 inflow buffer, 2 flowing fluid, 3 past the outlet; walls 2) and ``ledger`` (2,) float: the cumulative
     mechanical energy that entered (released from the buffer) and left (parked at the outlet), J/m.  The SPH
     step itself never reads them; ``None`` elsewhere."""
     pos: jax.Array
