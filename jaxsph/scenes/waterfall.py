@@ -306,7 +306,7 @@ class Waterfall:
         lay, dp = self.layout, self.cfg.dp
         ox, oy = lay.origin
         x_e, L = lay.x_edge, lay.tank_length
-        weir, x_lot = self.cfg.weir_height, getattr(lay, "x_lot", None)
+        weir = self.cfg.weir_height
 
         def outside(x):
             px, py = x[:, 0] - ox, x[:, 1] - oy
