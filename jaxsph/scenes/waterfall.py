@@ -1,4 +1,8 @@
-"""2-D waterfall (seed 001): a dam-break reservoir on a ledge of height H pours over the edge into a tank.
+"""2-D waterfall (seed 001): water on a ledge of height H falls over the edge into a tank.
+
+Two feeds (``feed``): "inflow" (default), a steady stream enters on the ledge at the back wall and leaves over a
+weir at the right wall (open boundaries with fixed shapes: ``Waterfall.feed``); "reservoir", a closed tank in which
+a water column on the ledge collapses like a dam break and pours over the edge.
 
 Geometry (physical coordinates: x = 0 at the back wall's surface, y = 0 at the floor's surface; metres)
 
@@ -8,7 +12,11 @@ Geometry (physical coordinates: x = 0 at the back wall's surface, y = 0 at the f
       placed downward from the shelf; for H < height_max the lowest ones sit inside the floor block or below it
       (a "basement" with no fluid, more than one cutoff away from any fluid: harmless);
     - back wall above the ledge (a fixed number of rows upward from H), floor from the edge to the right wall,
-      right wall at x = ``tank_length`` up to ``tank_height``; floor and right wall do not depend on H;
+      right wall at x = ``tank_length`` up to ``tank_height`` (inflow: the weir, up to ``weir_height``); floor and
+      right wall do not depend on H;
+    - inflow feed: a buffer of ``n_buf`` columns x ``inflow_depth`` against the back wall on the ledge, the stream
+      on the rest of the ledge moving at ``inflow_velocity``, the pool brim-full at ``weir_height``, and a reserve
+      lot of parked particles right of the weir (one slot per fluid row);
     - reservoir: a ``reservoir_width`` x ``reservoir_height`` water column on the ledge against the back wall
       (lattice offset by H), hydrostatic density; it collapses like a dam break, spreads along the ledge and
       pours over the edge;
