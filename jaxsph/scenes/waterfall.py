@@ -326,7 +326,7 @@ class Waterfall:
 
     # ------------------------------------------------------------------------------------- open boundaries
 
-    def feed(self, new: State, old: State, p) -> State:
+    def feed(self, new: State, old: State, p, members: int = 1) -> State:
         """Inflow and outflow after one SPH step (inflow feed; fixed shapes, status per particle, 0 parked,
         1 buffer, 2 flowing):
 
@@ -343,14 +343,21 @@ class Waterfall:
         so release and spawn times do not depend on H and positions stay affine in H (jvp and grad through them).
         ``ledger`` accumulates the released particles' energy m (g y + U^2/2) and the parked ones' m (g y + v^2/2)
         (J/m).  Source: buffer-zone inlets of Federico et al. 2012 / Tafuni et al. 2018, simplified to one
-        prescribed velocity."""
-        nf = self.layout.n_fluid
-        rho = None if new.rho is None else new.rho[:nf]
-        pos, vel, r_f, st, ledger = self.feed_fluid(new.pos[:nf], new.vel[:nf], rho, old.status[:nf], old.pos[:nf],
-                                                    self.height_of(old), old.ledger, p)
-        full = lambda a, b: jnp.concatenate([a.astype(b.dtype), b[nf:]])
+        prescribed velocity.  ``members`` B > 1: a tiled state (``with_feed``), each member fed on its own
+        reshaped fluid block (vmap, no gather)."""
+        lay = self.layout
+        nf, nw, B = lay.n_fluid, lay.n_wall, int(members)
+        shelf = B * nf + nw * np.arange(B)  # each member's first shelf particle (its y is H - dp/2)
+        blk = lambda x: x[: B * nf].reshape((B, nf) + x.shape[1:])
+        H = old.pos[shelf, 1] - float(lay.origin[1]) + 0.5 * lay.dp
+        single = old.ledger.ndim == 1
+        rho = None if new.rho is None else blk(new.rho)
+        pos, vel, r_f, st, ledger = jax.vmap(self.feed_fluid, in_axes=(0, 0, 0, 0, 0, 0, 0, None))(
+            blk(new.pos), blk(new.vel), rho, blk(old.status), blk(old.pos), H,
+            old.ledger[None] if single else old.ledger, p)
+        full = lambda a, b: jnp.concatenate([a.reshape((B * nf,) + a.shape[2:]).astype(b.dtype), b[B * nf:]])
         return State(full(pos, new.pos), full(vel, new.vel), None if rho is None else full(r_f, new.rho),
-                     full(st, old.status), ledger)
+                     full(st, old.status), ledger[0] if single else ledger)
 
     def feed_fluid(self, pos, vel, rho, st, old_pos, H, ledger, p):
         """``feed`` on the fluid rows only: (pos, vel, rho, status, ledger) after the open boundaries."""
@@ -406,35 +413,16 @@ class Waterfall:
         if not self.layout.inflow:
             return engine
         lay = self.layout
-        nf, nw = lay.n_fluid, lay.n_wall
+        nf, B = lay.n_fluid, int(members or 1)
         n_buffer = lay.n_buf * lay.n_y
-        if members is None:
-            feed = self.feed
-        else:
-            B = int(members)
-            shelf = B * nf + nw * np.arange(B)  # each member's first shelf particle (its y is H - dp/2)
-            vfeed = jax.vmap(self.feed_fluid, in_axes=(0, 0, 0, 0, 0, 0, 0, None))
-
-            def feed(new, old, p):
-                blk = lambda x: x[: B * nf].reshape((B, nf) + x.shape[1:])
-                H = old.pos[shelf, 1] - float(lay.origin[1]) + 0.5 * lay.dp
-                rho = None if new.rho is None else blk(new.rho)
-                pos, vel, r_f, st, ledger = vfeed(blk(new.pos), blk(new.vel), rho, blk(old.status), blk(old.pos), H,
-                                                  old.ledger, p)
-                full = lambda a, b: jnp.concatenate([a.reshape((B * nf,) + a.shape[2:]).astype(b.dtype), b[B * nf:]])
-                return State(full(pos, new.pos), full(vel, new.vel), None if rho is None else full(r_f, new.rho),
-                             full(st, old.status), ledger)
 
         def step(state, nbrs, p, consts):
             new = engine.step(state, nbrs, p, consts)
-            return feed(new._replace(status=state.status, ledger=state.ledger), state, p)
+            return self.feed(new._replace(status=state.status, ledger=state.ledger), state, p, B)
 
         def check(state, p, consts):
             flags, first, crossings = engine.check(state, p, consts)
-            if members is None:
-                n_buf = jnp.sum(state.status[:nf] == 1)
-            else:
-                n_buf = jnp.min(jnp.sum(state.status[: int(members) * nf].reshape(int(members), nf) == 1, -1))
+            n_buf = jnp.min(jnp.sum(state.status[: B * nf].reshape(B, nf) == 1, -1))
             dry = n_buf < n_buffer
             flags = flags | jnp.where(dry, jnp.int32(Flag.INFLOW), 0)
             first = jnp.where(dry & (first < 0), 0, first)
