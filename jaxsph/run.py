@@ -70,20 +70,13 @@ def _unpack(nbrs):
     return dataclasses.replace(nbrs, idx=nbrs.idx.astype(jnp.int32))
 
 
-def search_positions(model, pos):
-    """The positions the neighbour search sees: ``model.search_pos(pos)`` where the model has one (tiled sweeps
-    shift each member apart only for the search), else ``pos``."""
-    f = getattr(model, "search_pos", None)
-    return pos if f is None else f(pos)
-
-
 def _body(model, params, consts, observe, fatal, k_end=None, compact=False):
     """One step: neighbour update, physics step, flags, observables.  ``compact``: the carried neighbour ids are
     int16 (reverse mode stores one carry per step or block: the ids are most of it)."""
 
     def advance(carry: Carry):
         nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(
-            search_positions(model, lax.stop_gradient(carry.state.pos)))
+            lax.stop_gradient(carry.state.pos))
         state = model.step(carry.state, nbrs, params, consts)
         flags, part, cross = model.check(state, params, consts)
         h = carry.health
@@ -249,7 +242,7 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
     where an uninterrupted run would.
     """
     fn = nb.make(model.spec)
-    nbrs = nb.allocate(fn, search_positions(model, state0.pos), model.spec, capacity=capacity)
+    nbrs = nb.allocate(fn, state0.pos, model.spec, capacity=capacity)
     seg = frame_every if frame_every else (segment_steps or min(n_steps, 20 * chunk))
     chunk = max(1, min(chunk, seg))
     seg = max(chunk, int(math.ceil(seg / chunk)) * chunk)  # frames are written every ``seg`` steps
@@ -319,7 +312,7 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
         raise_on(carry.health, dt, fatal)
         if bool(carry.overflow):
             regrows += 1
-            grown = nb.grow(fn, search_positions(model, carry.state.pos), model.spec, carry.nbrs,
+            grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs,
                             factor=REGROW_FACTOR)
             carry = carry._replace(nbrs=grown, overflow=jnp.zeros((), bool))
             continue
@@ -368,7 +361,7 @@ def simulate_fixed(model, params, state0, consts, n_steps, observe=None, checkpo
     """
     from jaxsph.sweep import mesh_for, shard_batch, unpad
     fn = nb.make(model.spec)
-    pos0 = search_positions(model, state0.pos)
+    pos0 = state0.pos
     if batched:
         nbrs = nb.allocate_batch(fn, pos0, model.spec, extra_capacity=0)
     else:
@@ -450,7 +443,7 @@ def load_checkpoint(path, template: Carry, fn, spec, model=None):
     health = Health(*(jnp.asarray(z[f"health.{k}"]) for k in Health._fields))
     occ = int(z["nbrs.max_occupancy"])
     cell = int(z["nbrs.cell_list_capacity"])
-    nbrs = nb._rebuild_with(fn, search_positions(model, state.pos), template.nbrs, spec, max_occupancy=occ,
+    nbrs = nb._rebuild_with(fn, state.pos, template.nbrs, spec, max_occupancy=occ,
                             cell_capacity=None if cell < 0 else cell)
     nbrs = dataclasses.replace(nbrs, idx=jnp.asarray(z["nbrs.idx"]),
                                reference_position=jnp.asarray(z["nbrs.reference_position"], state.pos.dtype),

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -392,58 +392,48 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     return raw, wf, timing
 
 
-def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, n_steps: Optional[int] = None,
-                progress: bool = False):
-    """The primal sweep as ONE simulation: the members side by side along x for the neighbour search (member b
-    shifted by b box widths, so no pair crosses between members; each keeps its own coordinates in the state,
-    so float32 keeps the precision of a single run), ordered all fluid rows then all wall rows, stepped by the
-    ordinary host driver ``simulate`` (chunked scans, neighbour regrow, flags, progress bar) on B x N particles.
+class TiledProblem(NamedTuple):
+    """B members side by side as one simulation (``tiled_problem``)."""
+    wf: Waterfall
+    model: object
+    params: object
+    state0: object
+    consts: object
+    observe: Callable
+    rows: np.ndarray  # (B, N): member b's rows in the tiled state
 
-    Same equations and observables as ``sweep_core`` (each member's observer sees its own particles); what
-    differs: no tangent (primal and FD members only), one shared neighbour list and time step, and a fatal flag
-    in any member stops the sweep (``SimulationError`` naming the member's height).  The default setting only:
-    with seed_faithful c0 = sqrt(g H) differs per member (use ``sweep_core``).  Why: on 2 cores a vmapped batch
-    costs 1.36-1.43x its B single runs, while the step's cost per particle is flat up to 146 k particles."""
-    from jaxsph.neighbors import NeighborSpec
+
+def tiled_problem(all_h, overrides: Optional[dict] = None) -> TiledProblem:
+    """The tiled state, model and observer of ``sweep_tiled`` for the member heights ``all_h``."""
     from jaxsph.sph.state import Consts, State
     from jaxsph.sph.step import make_model
-    heights, members_fd, all_h = _members(heights, fd_step)
     cfg = make_config(overrides, height=max(all_h))
     if cfg.seed_faithful and cfg.c0 is None:
         raise ValueError("sweep_tiled: seed_faithful ties c0 to each member's height; use sweep_core (vmap)")
     wf = Waterfall(cfg)
     lay, B = wf.layout, len(all_h)
     nf, nw, n = lay.n_fluid, lay.n_wall, lay.n
-    Lx = float(lay.box[0])
-    rows = np.stack([np.concatenate([b * nf + np.arange(nf), B * nf + b * nw + np.arange(nw)]) for b in range(B)])
-    shift = np.zeros((B, 1, 2))
-    shift[:, 0, 0] = Lx * np.arange(B)
+    spec = wf.spec._replace(members=B, segments=(nf, nw))
+    rows = nb.member_rows(spec)
     pos = np.zeros((B * n, 2))
     vel = np.zeros((B * n, 2))
     rho = np.zeros(B * n)
     status = np.zeros(B * n, np.int8)
-    offset = np.zeros((B * n, 2))
+    h_of = np.zeros(B * n)
     for b, H in enumerate(all_h):
         s0 = wf.initial_state(H)
         pos[rows[b]] = np.asarray(s0.pos, float)
         vel[rows[b]] = np.asarray(s0.vel, float)
-        offset[rows[b]] = shift[b]
         rho[rows[b]] = np.asarray(s0.rho)
+        h_of[rows[b]] = H
         if s0.status is not None:
             status[rows[b]] = np.asarray(s0.status)
     dt_ = wf.dtype
-    rows_j, offset_j = jnp.asarray(rows), jnp.asarray(offset, dt_)
-    h_of = np.zeros(B * n)
-    for b, H in enumerate(all_h):
-        h_of[rows[b]] = H
     outside = wf.make_outside(jnp.asarray(h_of, dt_))  # each particle against its own member's ledge
-
-    spec = NeighborSpec(box=(B * Lx, float(lay.box[1])), cutoff=wf.spec.cutoff, skin=wf.spec.skin)
-    model = wf.with_feed(make_model(wf.physics, spec, outside, n_fluid=B * nf, check_box=tuple(lay.box),
-                                    search_pos=lambda x: x + offset_j), members=B)
+    model = wf.with_feed(make_model(wf.physics, spec, outside, n_fluid=B * nf), members=B)
     normal = None
     if wf.consts.normal is not None:
-        normal = jnp.zeros((B * n, 2), dt_).at[rows_j.ravel()].set(jnp.tile(wf.consts.normal, (B, 1)))
+        normal = jnp.zeros((B * n, 2), dt_).at[rows.ravel()].set(jnp.tile(wf.consts.normal, (B, 1)))
     consts = Consts(jnp.arange(B * n) < B * nf, normal)
     state0 = State(jnp.asarray(pos, dt_), jnp.asarray(vel, dt_), jnp.asarray(rho, dt_))
     if lay.inflow:
@@ -451,12 +441,30 @@ def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01
     observe1 = wf.observer()
 
     def observe(state, p, c):
-        member = State(state.pos[rows_j], state.vel[rows_j], state.rho[rows_j],
-                       None if state.status is None else state.status[rows_j], state.ledger)
+        split = lambda x: None if x is None else nb.split_members(x, spec)
+        member = State(split(state.pos), split(state.vel), split(state.rho), split(state.status), state.ledger)
         return jax.vmap(lambda s_: observe1(s_, p, wf.consts))(member)
 
+    return TiledProblem(wf, model, wf.params(max(all_h)), state0, consts, observe, rows)
+
+
+def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, n_steps: Optional[int] = None,
+                progress: bool = False):
+    """The primal sweep as ONE simulation of B x N particles: every member in its own coordinates (float32 keeps
+    the precision of a single run), ordered all fluid rows then all wall rows, with one neighbour list whose
+    rebuilds run member by member (``NeighborSpec.members``, ``neighbors.make_members``: no pair between
+    members), stepped by the ordinary host driver ``simulate`` (chunked scans, neighbour regrow, flags,
+    progress bar).
+
+    Same equations and observables as ``sweep_core`` (each member's observer sees its own particles); what
+    differs: no tangent (primal and FD members only), one shared neighbour list and time step, and a fatal flag
+    in any member stops the sweep (``SimulationError`` naming the member's height).  The default setting only:
+    with seed_faithful c0 = sqrt(g H) differs per member (use ``sweep_core``).  Why: on 2 cores a vmapped batch
+    costs 1.36-1.43x its B single runs, while the step's cost per particle is flat up to 146 k particles."""
+    heights, members_fd, all_h = _members(heights, fd_step)
+    wf, model, params, state0, consts, observe, rows = tiled_problem(all_h, overrides)
+    B, n = rows.shape
     steps = wf.n_steps if n_steps is None else int(n_steps)
-    params = wf.params(max(all_h))
     try:
         res = simulate(model, params, state0, consts, steps, observe, progress=progress)
     except SimulationError as e:
@@ -607,5 +615,6 @@ def benchmark_batch(overrides: Optional[dict] = None, B: int = 3, n_steps: int =
             "peak_rss_mb": tb.get("peak_rss_mb")}
 
 
-__all__ = ["run_waterfall", "sweep_waterfall", "sweep_core", "sweep_tiled", "ad_vs_fd_vs_length", "benchmark_step_rate",
+__all__ = ["run_waterfall", "sweep_waterfall", "sweep_core", "sweep_tiled", "tiled_problem", "TiledProblem",
+           "ad_vs_fd_vs_length", "benchmark_step_rate",
            "benchmark_batch", "geometry_figure", "make_config"]

@@ -211,3 +211,35 @@ def test_inflow_run_resumes_bit_for_bit(tmp_path):
         assert x.dtype == y.dtype and np.array_equal(x, y), k
     assert float(full.state.ledger[0]) > 0  # columns were released before and after the checkpoint
     np.testing.assert_array_equal(np.asarray(full.observables["E_in"]), np.asarray(resumed.observables["E_in"]))
+
+
+def test_member_neighbour_list_equals_each_members_own_list():
+    """The tiled sweep's list (``NeighborSpec.members``): every row holds exactly its member's jax-md neighbours
+    (mapped to tiled ids), although all members overlap in space (each keeps its own coordinates); a rebuild
+    happens only past the skin, and an overflow in any member sets the tiled list's overflow bit."""
+    import dataclasses
+
+    from jaxsph import neighbors as nb
+    from jaxsph.waterfall import tiled_problem
+    tp = tiled_problem([0.35, 0.45, 0.6], COARSE)
+    spec = tp.model.spec
+    B, n = tp.rows.shape
+    assert spec.members == B and nb.merge_members(nb.split_members(tp.state0.pos, spec), spec).shape == (B * n, 2)
+    fn_tiled, fn_one = nb.make(spec), nb.make(spec._replace(members=1, segments=()))
+    tiled = nb.allocate(fn_tiled, tp.state0.pos, spec)
+    idx = np.asarray(tiled.idx)
+    assert idx.shape[0] == B * n
+    for b in range(B):
+        own = fn_one.allocate(tp.state0.pos[tp.rows[b]])
+        ext = np.append(tp.rows[b], B * n)
+        for i in range(0, n, 7):
+            want = set(ext[np.asarray(own.idx[i])]) - {B * n}
+            got = set(idx[tp.rows[b][i]]) - {B * n}
+            assert got == want and got <= set(tp.rows[b]), (b, i)
+    same = tiled.update(tp.state0.pos + 0.2 * spec.skin)  # within half the skin: kept
+    assert same.reference_position is tiled.reference_position or np.array_equal(
+        np.asarray(same.reference_position), np.asarray(tiled.reference_position))
+    moved = tiled.update(tp.state0.pos + 0.6 * spec.skin)
+    np.testing.assert_array_equal(np.asarray(moved.reference_position), np.asarray(tp.state0.pos + 0.6 * spec.skin))
+    small = nb._rebuild_with(fn_tiled, tp.state0.pos, tiled, spec, max_occupancy=4)
+    assert nb.overflowed(small) and not nb.overflowed(tiled)

@@ -37,20 +37,16 @@ class Model(NamedTuple):
     rates: Callable
     check: Callable
     kind: str = "sph"
-    search_pos: Optional[Callable] = None  # positions the neighbour search sees (tiled sweeps); None: state.pos
 
 
 def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable] = None,
-               n_fluid: Optional[int] = None, check_box: Optional[tuple] = None,
-               search_pos: Optional[Callable] = None) -> Model:
+               n_fluid: Optional[int] = None, check_box: Optional[tuple] = None) -> Model:
     """Build the step for ``physics``; ``outside(pos) -> (N,) bool`` marks fluid positions inside walls.
 
     ``n_fluid``: the particles are ordered fluid first (``consts.is_fluid == arange(N) < n_fluid``, as every
     scene builds them); the fluid terms are then evaluated on the fluid rows of the neighbour list only and the
     wall extrapolation on the wall rows only.  ``None`` evaluates every term on every row and masks (any order).
-    ``search_pos(pos)``: the positions the neighbour search sees (members of a tiled sweep keep their own
-    coordinates and are shifted apart only there); ``check_box``: the box of the left-box check (default
-    ``spec.box``).
+    ``check_box``: the box of the left-box check (default ``spec.box``).
     """
     ph = physics
     kern = get_kernel(ph.kernel)
@@ -204,4 +200,4 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         crossings = jnp.sum(bad.get(Flag.WALL_CROSSING, jnp.zeros((), bool)), dtype=jnp.int32)
         return flags, first, crossings
 
-    return Model(ph, spec, step, rates, check, search_pos=search_pos)
+    return Model(ph, spec, step, rates, check)
