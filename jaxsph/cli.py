@@ -200,11 +200,8 @@ def cmd_sweep(args):
     if args.scene == "waterfall":
         heights = _floats("heights", args.heights or "0.35,0.45,0.55")
         _, cfg = resolve_config("waterfall", ov)
-        if args.batching == "tile" and not args.no_autodiff:
-            raise ConfigError("--batching: invalid value 'tile' with autodiff, allowed: vmap, auto (or add --no-autodiff)")
-        if args.batching == "tile" and getattr(cfg, "seed_faithful", False) and getattr(cfg, "c0", None) is None:
-            raise ConfigError("--batching: invalid value 'tile' with seed_faithful (c0 = sqrt(g H) per member), "
-                              "allowed: vmap, auto")
+        if args.batching == "map" and not args.no_autodiff:
+            raise ConfigError("--batching: invalid value 'map' with autodiff, allowed: vmap, auto (or add --no-autodiff)")
         from jaxsph.waterfall import sweep_waterfall
         return sweep_waterfall(heights, ov, Path(args.out) if args.out else Path("runs/waterfall_sweep"),
                                progress=not args.json, autodiff=not args.no_autodiff, method=args.batching)
@@ -262,9 +259,9 @@ def build_parser():
     s.add_argument("--heights")
     s.add_argument("--restitution")
     s.add_argument("--no-autodiff", action="store_true", help="waterfall: dE/dH by the FD members only")
-    s.add_argument("--batching", choices=("auto", "vmap", "tile"), default="auto",
-                   help="waterfall: one vmapped jit (needed for autodiff) or all members side by side in one "
-                        "simulation (auto: tile without autodiff)")
+    s.add_argument("--batching", choices=("auto", "vmap", "map"), default="auto",
+                   help="waterfall: one vmapped jit (needed for autodiff) or one batched simulation stepping "
+                        "each chunk member after member (auto: map without autodiff)")
     s.set_defaults(fn=cmd_sweep)
     v = common(sub.add_parser("validate", help="validation cases against analytic and measured references"))
     v.add_argument("case")

@@ -8,10 +8,6 @@ jax-md facts this module handles (jax-md 0.2.29):
 - For vmap every member needs the same static capacities: ``allocate_batch`` sizes each member on the host
   and rebuilds all with the worst case; members with bit-identical start positions (a sweep over a material
   parameter) share one host allocation, which is the slow, op-by-op part.
-- Members of a tiled sweep (``NeighborSpec.members`` > 1: B copies of one scene in one state) get one list whose
-  rebuild runs member by member (``lax.map``) on each member's own box: on 2 cores a cell-list rebuild of B x N
-  particles at once cost 2.6x B rebuilds of N (its buffers outgrow the caches), and no pair between members can
-  form.
 """
 
 from __future__ import annotations
@@ -23,7 +19,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 from jax_md import partition, space
 
 
@@ -34,8 +29,6 @@ class NeighborSpec(NamedTuple):
     skin: float
     periodic: bool = False
     capacity_multiplier: float = 1.25
-    members: int = 1  # B > 1: B copies of one scene in one state (tiled sweeps), box and cutoff per member
-    segments: tuple = ()  # row counts of one member's segments; rows: segment by segment, member-major
 
 
 def displacement_fn(spec: NeighborSpec):
@@ -45,92 +38,14 @@ def displacement_fn(spec: NeighborSpec):
 
 
 def make(spec: NeighborSpec):
-    """jax-md NeighborListFns for the spec (Dense format); ``spec.members`` > 1: ``make_members``."""
+    """jax-md NeighborListFns for the spec (Dense format)."""
     box = np.asarray(spec.box, dtype=float)
     if np.any(box < 3.0 * (spec.cutoff + spec.skin)):
         warnings.warn(f"neighbour box {tuple(box)} is under 3*(cutoff+skin)={3 * (spec.cutoff + spec.skin):.4g} "
                       "on some axis: jax-md falls back to an O(N^2) search", stacklevel=2)
-    fn = partition.neighbor_list(displacement_fn(spec), jnp.asarray(box), spec.cutoff,
-                                 dr_threshold=spec.skin, capacity_multiplier=spec.capacity_multiplier,
-                                 format=partition.Dense)
-    return fn if spec.members <= 1 else make_members(fn, spec)
-
-
-def member_rows(spec: NeighborSpec) -> np.ndarray:
-    """(B, n) int: member b's rows in a tiled state.  Rows run segment by segment (``spec.segments``, e.g.
-    (n_fluid, n_wall)), each segment member-major: member b's rows of segment s are
-    [o_s + b n_s, o_s + (b + 1) n_s) with o_s = B (n_0 + ... + n_(s-1))."""
-    B, seg = spec.members, tuple(spec.segments)
-    starts = np.cumsum((0,) + seg[:-1])
-    return np.stack([np.concatenate([B * o + b * k + np.arange(k) for o, k in zip(starts, seg)])
-                     for b in range(B)]).astype(np.int32)
-
-
-def split_members(x, spec: NeighborSpec):
-    """(B N, ...) tiled rows -> (B, N, ...) member blocks, by reshapes (no gather); ``member_rows`` order."""
-    B, out, o = spec.members, [], 0
-    for k in spec.segments:
-        out.append(x[o: o + B * k].reshape((B, k) + x.shape[1:]))
-        o += B * k
-    return jnp.concatenate(out, axis=1)
-
-
-def merge_members(x, spec: NeighborSpec):
-    """(B, N, ...) member blocks -> (B N, ...) tiled rows: the inverse of ``split_members`` (no scatter)."""
-    B, out, o = spec.members, [], 0
-    for k in spec.segments:
-        out.append(x[:, o: o + k].reshape((B * k,) + x.shape[2:]))
-        o += k
-    return jnp.concatenate(out)
-
-
-def make_members(fn, spec: NeighborSpec):
-    """NeighborListFns for a tiled state of ``spec.members`` copies of one scene (``member_rows``), each in its
-    own coordinates.  One Dense list over all B n rows (ids global, sentinel B n) and one skin test over all;
-    a rebuild builds member after member with ``fn`` (``lax.map``) and shares the worst-case capacities."""
-    B = spec.members
-    n = int(sum(spec.segments))
-    N = B * n
-    rows = member_rows(spec)
-    to_global = jnp.asarray(np.concatenate([rows, np.full((B, 1), N, np.int32)], axis=1))  # local id -> global
-    threshold_sq = (spec.skin / 2.0) ** 2
-    far = jnp.asarray([2.0 * spec.box[0]] + [0.0] * (len(spec.box) - 1))
-
-    def build(pos, nbrs):
-        occ, cell = nbrs.max_occupancy, nbrs.cell_list_capacity
-        template = partition.NeighborList(jnp.full((n, occ), n, jnp.int32), jnp.zeros((n, pos.shape[1]), pos.dtype),
-                                          partition.PartitionError(jnp.zeros((), jnp.uint8)), cell, occ,
-                                          partition.Dense, nbrs.cell_size, nbrs.cell_list_fn, None)
-
-        def one(args):
-            x, table = args
-            m = fn.update(x, dataclasses.replace(template, reference_position=x + far.astype(x.dtype)))
-            return table[m.idx], m.error.code
-
-        idx, codes = lax.map(one, (split_members(pos, spec), to_global))
-        idx = merge_members(idx, spec)
-        code = nbrs.error.code | lax.reduce(codes, jnp.uint8(0), lax.bitwise_or, (0,))
-        return dataclasses.replace(nbrs, idx=idx, reference_position=pos, error=partition.PartitionError(code))
-
-    def update(position, neighbors):
-        moved = jnp.max(jnp.sum((position - neighbors.reference_position) ** 2, -1)) > threshold_sq
-        return lax.cond(moved, build, lambda p, nb_: nb_, position, neighbors)
-
-    def neighbor_list_fn(position, neighbors=None, extra_capacity: int = 0):
-        if neighbors is not None:
-            return update(position, neighbors)
-        members = [fn.allocate(x, extra_capacity=extra_capacity) for x in split_members(jnp.asarray(position), spec)]
-        cells = [m.cell_list_capacity for m in members if m.cell_list_capacity is not None]
-        first = members[0]
-        start = partition.NeighborList(jnp.zeros((N, 1), jnp.int32), jnp.asarray(position),
-                                       partition.PartitionError(jnp.zeros((), jnp.uint8)),
-                                       max(cells) if cells else None, max(m.max_occupancy for m in members),
-                                       partition.Dense, first.cell_size, first.cell_list_fn, neighbor_list_fn)
-        return jax.jit(build)(jnp.asarray(position), start)
-
-    return partition.NeighborListFns(lambda position, extra_capacity=0: neighbor_list_fn(position, None,
-                                                                                          extra_capacity),
-                                     lambda position, neighbors: neighbor_list_fn(position, neighbors))
+    return partition.neighbor_list(displacement_fn(spec), jnp.asarray(box), spec.cutoff,
+                                   dr_threshold=spec.skin, capacity_multiplier=spec.capacity_multiplier,
+                                   format=partition.Dense)
 
 
 def _rebuild_with(fn, pos, template, spec: NeighborSpec, max_occupancy=None, cell_capacity=None):
@@ -184,13 +99,14 @@ def _stack_members(members: dict, first):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[members[a] for a in first])
 
 
-def allocate_batch(fn, pos_batch, spec: NeighborSpec, extra_capacity: int = 0):
-    """One neighbour list per batch member, all with the worst-case capacities, stacked along axis 0."""
+def allocate_batch(fn, pos_batch, spec: NeighborSpec, extra_capacity: int = 0, capacity: int | None = None):
+    """One neighbour list per batch member, all with the worst-case capacities (or ``capacity`` slots per
+    particle), stacked along axis 0."""
     pos_batch = jnp.asarray(pos_batch)
     first = _same_start(pos_batch)
     uniq = sorted(set(first))
     singles = {b: fn.allocate(pos_batch[b], extra_capacity=extra_capacity) for b in uniq}
-    occ = max(s.max_occupancy for s in singles.values())
+    occ = max(s.max_occupancy for s in singles.values()) if capacity is None else int(capacity)
     cells = [s.cell_list_capacity for s in singles.values() if s.cell_list_capacity is not None]
     cell = max(cells) if cells else None
     members = {b: _rebuild_with(fn, pos_batch[b], singles[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)

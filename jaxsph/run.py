@@ -212,8 +212,9 @@ def raise_on(health: Health, dt: float, fatal: int = FATAL_DEFAULT):
     if step >= 0:
         if np.ndim(h.step):
             b = int(np.argmax(np.asarray(h.step) >= 0))
-            raise SimulationError(int(h.first_flags[b]), int(h.step[b]), (int(h.step[b]) + 1) * float(np.ravel(dt)[b]),
-                                  int(h.particle[b]))
+            dt_b = np.ravel(np.asarray(dt))
+            raise SimulationError(int(h.first_flags[b]), int(h.step[b]), (int(h.step[b]) + 1) * float(dt_b[b % dt_b.size]),
+                                  int(h.particle[b]), f"batch member {b}")
         raise SimulationError(int(h.first_flags), step, (step + 1) * float(dt), int(h.particle))
 
 
@@ -234,41 +235,68 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
              frame_every: int = 0, frame_fields: Optional[Callable] = None, chunk: int = 50,
              capacity: Optional[int] = None, progress: bool = True, fatal: int = FATAL_DEFAULT,
              on_frame: Optional[Callable] = None, segment_steps: Optional[int] = None,
-             checkpoint_path=None, checkpoint_every: int = 1, resume: bool = False) -> RunResult:
+             checkpoint_path=None, checkpoint_every: int = 1, resume: bool = False,
+             batched: bool = False) -> RunResult:
     """Host driver for one run (see module doc).  ``capacity`` forces the initial neighbour slots per particle.
 
     ``checkpoint_path``: an ``.npz`` written atomically every ``checkpoint_every`` segments (state, flags,
     neighbour list, observables so far); with ``resume=True`` the run continues from it and ends bit for bit
     where an uninterrupted run would.
+
+    ``batched``: params, state0 and consts carry a leading member axis B; each chunk runs member after member
+    (``lax.map`` of the chunk's scan), so one member's arrays stay in the caches for the whole chunk and each
+    member rebuilds its own neighbour list only when its own particles move past the skin (a vmapped step
+    turns that test into a select and rebuilds every step).  Capacities are shared (the worst member's); an
+    overflow in any member re-runs the chunk for all.  Observables (n_steps, B, ...), health (B,), times from
+    member 0's dt; no frames or checkpoints.
     """
+    if batched and (frame_every or checkpoint_path is not None):
+        raise ValueError("simulate: frames and checkpoints need batched=False")
     fn = nb.make(model.spec)
-    nbrs = nb.allocate(fn, state0.pos, model.spec, capacity=capacity)
+    if batched:
+        nbrs = nb.allocate_batch(fn, state0.pos, model.spec, capacity=capacity)
+    else:
+        nbrs = nb.allocate(fn, state0.pos, model.spec, capacity=capacity)
     seg = frame_every if frame_every else (segment_steps or min(n_steps, 20 * chunk))
     chunk = max(1, min(chunk, seg))
     seg = max(chunk, int(math.ceil(seg / chunk)) * chunk)  # frames are written every ``seg`` steps
     n_chunks = seg // chunk
 
     def segment(carry: Carry, params, consts, k_end):
-        body = _body(model, params, consts, observe, fatal, k_end)
+        def scan_chunk(c0):
+            if not batched:
+                return lax.scan(_body(model, params, consts, observe, fatal, k_end), c0, None, length=chunk)
+
+            def member(args):
+                c, p, cs = args
+                return lax.scan(_body(model, p, cs, observe, fatal, k_end), c, None, length=chunk)
+
+            new, obs = lax.map(member, (c0, params, consts))
+            return new, jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), obs)  # (chunk, B, ...)
 
         def chunk_fn(c: Carry, _):
             def go(c0):
-                new, obs = lax.scan(body, c0, None, length=chunk)
+                new, obs = scan_chunk(c0)
                 bad = _overflowed(new.nbrs)
-                out = jax.tree_util.tree_map(lambda a, b: jnp.where(bad, a, b), c0._replace(overflow=bad), new)
+                flag = c0._replace(overflow=jnp.broadcast_to(bad, c0.overflow.shape))
+                out = jax.tree_util.tree_map(lambda a, b: jnp.where(bad, a, b), flag, new)
                 return out, obs
 
             def skip(c0):
-                obs = jax.eval_shape(lambda: lax.scan(body, c0, None, length=chunk)[1])
+                obs = jax.eval_shape(lambda: scan_chunk(c0)[1])
                 return c0, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), obs)
 
-            stop = c.overflow | (c.health.step >= 0) | (c.k >= k_end)
+            stop = jnp.any(c.overflow) | jnp.any(c.health.step >= 0) | (jnp.max(c.k) >= k_end)
             return lax.cond(stop, skip, go, c)
 
         carry, obs = lax.scan(chunk_fn, carry, None, length=n_chunks)
         return carry, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), obs)
 
     carry = Carry(state0, nbrs, healthy(), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    if batched:
+        B = state0.pos.shape[0]
+        carry = carry._replace(**{f: jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,) + x.shape),
+                                                             getattr(carry, f)) for f in ("health", "k", "overflow")})
     compile_time = 0.0
     compiled = {}
 
@@ -281,7 +309,7 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
             compile_time += time.perf_counter() - t0
         return compiled[key]
 
-    dt = float(np.asarray(params.dt))
+    dt = float(np.ravel(np.asarray(params.dt))[0])
     obs_chunks, frames, regrows = [], [], 0
     if frame_every and frame_fields is not None:
         frames.append((0.0, frame_fields(state0, params, consts)))
@@ -303,18 +331,18 @@ def simulate(model, params, state0, consts, n_steps: int, observe: Optional[Call
         carry, obs = f(carry, params, consts, jnp.int32(k_end))
         carry.k.block_until_ready()
         wall += time.perf_counter() - t0
-        new_done = int(carry.k)
+        new_done = int(np.max(np.asarray(carry.k)))
         if new_done > done:
             obs_chunks.append(jax.tree_util.tree_map(lambda x: np.asarray(x[: new_done - done]), obs))
         if bar:
             bar.update(new_done - done)
         done = new_done
-        raise_on(carry.health, dt, fatal)
-        if bool(carry.overflow):
+        raise_on(carry.health, params.dt, fatal)
+        if bool(np.any(np.asarray(carry.overflow))):
             regrows += 1
-            grown = nb.grow(fn, carry.state.pos, model.spec, carry.nbrs,
-                            factor=REGROW_FACTOR)
-            carry = carry._replace(nbrs=grown, overflow=jnp.zeros((), bool))
+            grown = (nb.grow_batch if batched else nb.grow)(fn, carry.state.pos, model.spec, carry.nbrs,
+                                                            factor=REGROW_FACTOR)
+            carry = carry._replace(nbrs=grown, overflow=jnp.zeros_like(carry.overflow))
             continue
         if frame_every and frame_fields is not None and (done % seg == 0 or done == n_steps):
             frames.append((done * dt, frame_fields(carry.state, params, consts)))

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -317,7 +317,7 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     from jaxsph.sweep import mesh_for, n_devices, shard_batch, unpad
     heights, members_fd, all_h = _members(heights, fd_step)
     cfg = make_config(overrides, height=max(all_h))
-    wf = Waterfall(cfg, outside_height=min(all_h))
+    wf = Waterfall(cfg)
     n = wf.n_steps if n_steps is None else int(n_steps)
     B, F = len(heights), len(members_fd)
     bar = None
@@ -392,94 +392,41 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     return raw, wf, timing
 
 
-class TiledProblem(NamedTuple):
-    """B members side by side as one simulation (``tiled_problem``)."""
-    wf: Waterfall
-    model: object
-    params: object
-    state0: object
-    consts: object
-    observe: Callable
-    rows: np.ndarray  # (B, N): member b's rows in the tiled state
+def sweep_mapped(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, n_steps: Optional[int] = None,
+                 progress: bool = False):
+    """The primal sweep (no tangent) by the batched host driver ``simulate(batched=True)``: ONE jit-compiled
+    segment function steps all members, each chunk of steps member after member (``lax.map``), so a member's
+    arrays stay in the caches for the chunk and each member keeps its own neighbour list (rebuilt only when
+    its own particles pass the skin), params (seed_faithful: c0 = sqrt(g H) per member) and ledge (the
+    wall-crossing test reads H from the positions).  The host driver brings chunked scans, neighbour regrow,
+    flags and a progress bar; a fatal flag in any member stops the sweep (``SimulationError`` naming the
+    member's height).
 
-
-def tiled_problem(all_h, overrides: Optional[dict] = None) -> TiledProblem:
-    """The tiled state, model and observer of ``sweep_tiled`` for the member heights ``all_h``."""
-    from jaxsph.sph.state import Consts, State
-    from jaxsph.sph.step import make_model
-    cfg = make_config(overrides, height=max(all_h))
-    if cfg.seed_faithful and cfg.c0 is None:
-        raise ValueError("sweep_tiled: seed_faithful ties c0 to each member's height; use sweep_core (vmap)")
-    wf = Waterfall(cfg)
-    lay, B = wf.layout, len(all_h)
-    nf, nw, n = lay.n_fluid, lay.n_wall, lay.n
-    spec = wf.spec._replace(members=B, segments=(nf, nw))
-    rows = nb.member_rows(spec)
-    pos = np.zeros((B * n, 2))
-    vel = np.zeros((B * n, 2))
-    rho = np.zeros(B * n)
-    status = np.zeros(B * n, np.int8)
-    h_of = np.zeros(B * n)
-    for b, H in enumerate(all_h):
-        s0 = wf.initial_state(H)
-        pos[rows[b]] = np.asarray(s0.pos, float)
-        vel[rows[b]] = np.asarray(s0.vel, float)
-        rho[rows[b]] = np.asarray(s0.rho)
-        h_of[rows[b]] = H
-        if s0.status is not None:
-            status[rows[b]] = np.asarray(s0.status)
-    dt_ = wf.dtype
-    outside = wf.make_outside(jnp.asarray(h_of, dt_))  # each particle against its own member's ledge
-    model = wf.with_feed(make_model(wf.physics, spec, outside, n_fluid=B * nf), members=B)
-    normal = None
-    if wf.consts.normal is not None:
-        normal = jnp.zeros((B * n, 2), dt_).at[rows.ravel()].set(jnp.tile(wf.consts.normal, (B, 1)))
-    consts = Consts(jnp.arange(B * n) < B * nf, normal)
-    state0 = State(jnp.asarray(pos, dt_), jnp.asarray(vel, dt_), jnp.asarray(rho, dt_))
-    if lay.inflow:
-        state0 = state0._replace(status=jnp.asarray(status), ledger=jnp.zeros((B, 2), dt_))
-    observe1 = wf.observer()
-
-    def observe(state, p, c):
-        split = lambda x: None if x is None else nb.split_members(x, spec)
-        member = State(split(state.pos), split(state.vel), split(state.rho), split(state.status), state.ledger)
-        return jax.vmap(lambda s_: observe1(s_, p, wf.consts))(member)
-
-    return TiledProblem(wf, model, wf.params(max(all_h)), state0, consts, observe, rows)
-
-
-def sweep_tiled(heights, overrides: Optional[dict] = None, fd_step: float = 0.01, n_steps: Optional[int] = None,
-                progress: bool = False):
-    """The primal sweep as ONE simulation of B x N particles: every member in its own coordinates (float32 keeps
-    the precision of a single run), ordered all fluid rows then all wall rows, with one neighbour list whose
-    rebuilds run member by member (``NeighborSpec.members``, ``neighbors.make_members``: no pair between
-    members), stepped by the ordinary host driver ``simulate`` (chunked scans, neighbour regrow, flags,
-    progress bar).
-
-    Same equations and observables as ``sweep_core`` (each member's observer sees its own particles); what
-    differs: no tangent (primal and FD members only), one shared neighbour list and time step, and a fatal flag
-    in any member stops the sweep (``SimulationError`` naming the member's height).  The default setting only:
-    with seed_faithful c0 = sqrt(g H) differs per member (use ``sweep_core``).  Why: on 2 cores a vmapped batch
-    costs 1.36-1.43x its B single runs, while the step's cost per particle is flat up to 146 k particles."""
+    Why not vmap: on 2 cores a vmapped primal batch cost 1.36-1.43x its B single runs (a vmapped skin test
+    is a select: every member rebuilds every step); members side by side in one state cost 1.04-1.10x (its
+    cell list and pair buffers outgrow the caches); mapped chunks 0.99-1.04x (README, batch cost)."""
     heights, members_fd, all_h = _members(heights, fd_step)
-    wf, model, params, state0, consts, observe, rows = tiled_problem(all_h, overrides)
-    B, n = rows.shape
+    wf = Waterfall(make_config(overrides, height=max(all_h)))
+    H = jnp.asarray(all_h, wf.dtype)
+    B = len(all_h)
+    state0 = jax.vmap(wf.initial_state)(H)
+    params = jax.vmap(wf.params)(H)
+    consts = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,) + x.shape), wf.consts)
     steps = wf.n_steps if n_steps is None else int(n_steps)
     try:
-        res = simulate(model, params, state0, consts, steps, observe, progress=progress)
+        res = simulate(wf.model, params, state0, consts, steps, wf.observer(), progress=progress, batched=True)
     except SimulationError as e:
-        member = int(np.nonzero(rows == e.particle)[0][0]) if e.particle >= 0 else -1
+        member = int(e.where.split()[-1]) if e.where.startswith("batch member") else -1
         raise SimulationError(e.flags, e.step, e.time, e.particle,
-                              f"tiled sweep member {member} (H = {all_h[member]:.4g} m)" if member >= 0 else "") from e
-    obs = {k: np.asarray(v).T for k, v in res.observables.items()}  # (members, steps)
-    health = [{"flags": describe(int(res.health.flags)), "fatal_step": -1, "fatal": "none",
-               "max_wall_crossings": int(res.health.crossings), "note": "flags of the whole tiled run"}] * B
+                              f"sweep member {member} (H = {all_h[member]:.4g} m)" if member >= 0 else "") from e
+    obs = {k: np.swapaxes(np.asarray(v), 0, 1) for k, v in res.observables.items()}  # (members, steps)
+    health = _health_list(res.health)
     Bc = len(heights)
     raw = {"heights": np.asarray(heights), "fd_heights": np.asarray(members_fd), "n_steps": steps, "n_devices": 1,
-           "dt": float(params.dt), "obs": {k: v[:Bc] for k, v in obs.items()}, "dobs": None,
+           "dt": float(np.ravel(params.dt)[0]), "obs": {k: v[:Bc] for k, v in obs.items()}, "dobs": None,
            "health": health[:Bc], "obs_fd": {k: v[Bc:] for k, v in obs.items()} if members_fd else None,
            "health_fd": health[Bc:] if members_fd else None, "neighbor_capacity": int(res.capacity),
-           "neighbor_regrows": int(res.regrows), "tiled_particles": int(B * n)}
+           "neighbor_regrows": int(res.regrows), "batch_particles": int(B * wf.layout.n)}
     from jaxsph.bench import peak_rss_mb
     timing = {"wall_time_s": res.wall_time_s, "compile_time_s": res.compile_time_s, "batch_memory_mb": None,
               "peak_rss_mb": peak_rss_mb()}
@@ -499,21 +446,20 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
     """All heights and their +-fd_step members in one jit call; dE/dH by jax.jvp and by central differences of
     the time-mean smooth zone energy.  Returns (and writes to out_dir/sweep.json) the result dict.
     ``shard``: split the batch over all devices (see ``sweep_core``); the result records ``n_devices``."""
-    if method not in ("auto", "vmap", "tile"):
-        raise ValueError(f"method: unknown '{method}', allowed: auto, vmap, tile")
-    if method == "auto":  # tiles need one c0 for all members and give no tangent
-        seedc = make_config(overrides)
-        method = "vmap" if (autodiff or (seedc.seed_faithful and seedc.c0 is None) or (shard is not False and jax.device_count() > 1)) \
-            else "tile"
+    if method not in ("auto", "vmap", "map"):
+        raise ValueError(f"method: unknown '{method}', allowed: auto, vmap, map")
+    if method == "auto":  # mapped chunks give no tangent and run on one device
+        method = "vmap" if (autodiff or (shard is not False and jax.device_count() > 1)) else "map"
     if progress:
         import sys
         print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members, "
-              + ("side by side in one simulation" if method == "tile" else "in one vmapped jit call"),
+              + ("in one batched simulation, member after member per chunk" if method == "map"
+                 else "in one vmapped jit call"),
               file=sys.stderr, flush=True)
-    if method == "tile":
+    if method == "map":
         if autodiff:
-            raise ValueError("method: 'tile' gives no dE/dH by autodiff; use autodiff=False or method='vmap'")
-        raw, wf, timing = sweep_tiled(heights, overrides, fd_step, progress=progress)
+            raise ValueError("method: 'map' gives no dE/dH by autodiff; use autodiff=False or method='vmap'")
+        raw, wf, timing = sweep_mapped(heights, overrides, fd_step, progress=progress)
     else:
         raw, wf, timing = sweep_core(heights, overrides, fd_step, autodiff, shard=shard, progress=progress)
     cfg = wf.cfg
@@ -539,13 +485,13 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
            "wall_time_s": timing["wall_time_s"], "compile_time_s": timing["compile_time_s"],
            "batch_memory_mb": timing["batch_memory_mb"], "neighbor_capacity": raw["neighbor_capacity"],
            "health": raw["health"], "seed_faithful": cfg.seed_faithful, "n_devices": raw["n_devices"],
-           "method": ("one simulation of all members side by side (sweep_tiled); dE/dH by FD only"
-                      if method == "tile" else
+           "method": ("one batched simulation, each chunk of steps member after member (sweep_mapped); "
+                      "dE/dH by FD only" if method == "map" else
                       "one jax.jit: vmap(jax.jvp(run)) over heights + vmap(run) over H +- fd_step; "
                       "dE/dH of the time mean of E_zone_smooth"),
            "batching": method}
-    if method == "tile":
-        res.update(neighbor_regrows=raw["neighbor_regrows"], tiled_particles=raw["tiled_particles"],
+    if method == "map":
+        res.update(neighbor_regrows=raw["neighbor_regrows"], batch_particles=raw["batch_particles"],
                    peak_rss_mb=timing["peak_rss_mb"])
     if raw["obs_fd"] is not None:
         ef = raw["obs_fd"]["E_zone_smooth"].mean(-1).reshape(-1, 2)
@@ -601,11 +547,11 @@ def benchmark_step_rate(overrides: Optional[dict] = None, n_steps: int = 300) ->
 def benchmark_batch(overrides: Optional[dict] = None, B: int = 3, n_steps: int = 200, h0: float = 0.35,
                     h1: float = 0.55, method: str = "vmap") -> dict:
     """Wall time of a B-member primal batch against one member; ratio = batch / (B x single).  ``method``:
-    "vmap" (one vmapped jit, ``sweep_core``) or "tile" (members side by side, ``sweep_tiled``)."""
+    "vmap" (one vmapped jit, ``sweep_core``) or "map" (mapped chunks, ``sweep_mapped``)."""
     hs = list(np.linspace(h0, h1, B)) if B > 1 else [h1]
-    if method == "tile":
-        _, _, t1 = sweep_tiled([h1], overrides, fd_step=0.0, n_steps=n_steps)
-        _, _, tb = sweep_tiled(hs, overrides, fd_step=0.0, n_steps=n_steps)
+    if method == "map":
+        _, _, t1 = sweep_mapped([h1], overrides, fd_step=0.0, n_steps=n_steps)
+        _, _, tb = sweep_mapped(hs, overrides, fd_step=0.0, n_steps=n_steps)
     else:
         _, _, t1 = sweep_core([h1], overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
         _, _, tb = sweep_core(hs, overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
@@ -615,6 +561,5 @@ def benchmark_batch(overrides: Optional[dict] = None, B: int = 3, n_steps: int =
             "peak_rss_mb": tb.get("peak_rss_mb")}
 
 
-__all__ = ["run_waterfall", "sweep_waterfall", "sweep_core", "sweep_tiled", "tiled_problem", "TiledProblem",
-           "ad_vs_fd_vs_length", "benchmark_step_rate",
+__all__ = ["run_waterfall", "sweep_waterfall", "sweep_core", "sweep_mapped", "ad_vs_fd_vs_length", "benchmark_step_rate",
            "benchmark_batch", "geometry_figure", "make_config"]

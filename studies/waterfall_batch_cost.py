@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 from jaxsph.bench import peak_rss_mb  # noqa: E402
 from jaxsph.config import parse_sets  # noqa: E402
 from jaxsph.io import write_json  # noqa: E402
-from jaxsph.waterfall import sweep_tiled  # noqa: E402
+from jaxsph import waterfall  # noqa: E402
 
 
 def main(argv=None):
@@ -36,10 +36,12 @@ def main(argv=None):
     ap.add_argument("--h0", type=float, default=0.35)
     ap.add_argument("--h1", type=float, default=0.55)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="waterfall setting")
+    ap.add_argument("--method", default="members", choices=("members", "tiled"), help="sweep_members or sweep_tiled")
     ap.add_argument("--name", default="waterfall_batch_cost")
     a = ap.parse_args(argv)
     over = parse_sets(a.set)
     sizes = [int(s) for s in a.sizes.split(",") if int(s) > 1]
+    sweep = getattr(waterfall, f"sweep_{a.method}")
     batches = {B: [float(h) for h in np.linspace(a.h0, a.h1, B)] for B in sizes}
     singles = sorted({round(h, 12) for hs in batches.values() for h in hs})
     t_single = {h: [] for h in singles}
@@ -47,16 +49,16 @@ def main(argv=None):
     n_per = wf = None
     for rep in range(a.reps):
         for h in singles:
-            _, wf, timing = sweep_tiled([h], over, fd_step=0.0, n_steps=a.steps)
+            _, wf, timing = waterfall.sweep_tiled([h], over, fd_step=0.0, n_steps=a.steps)
             t_single[h].append(timing["wall_time_s"])
         for B in sizes:
-            _, wf, timing = sweep_tiled(batches[B], over, fd_step=0.0, n_steps=a.steps)
+            _, wf, timing = sweep(batches[B], over, fd_step=0.0, n_steps=a.steps)
             t_batch[B].append(timing["wall_time_s"])
             print(f"rep {rep} B={B}: {timing['wall_time_s']:.3f} s, its singles "
                   f"{sum(t_single[round(h, 12)][-1] for h in batches[B]):.3f} s", flush=True)
         n_per = wf.layout.n
     out = {"scene": f"waterfall {wf.cfg.feed}, dp {wf.cfg.dp}, {n_per} particles per member, {a.steps} steps "
-                    "from t = 0, tiled (sweep_tiled)",
+                    f"from t = 0; batch: sweep_{a.method}, single: one plain run (sweep_tiled of one height)",
            "settings": over, "batches": {str(B): hs for B, hs in batches.items()},
            "single_times_s": {f"{h:.6g}": t for h, t in t_single.items()},
            "batch_times_s": {str(B): t for B, t in t_batch.items()}, "peak_rss_mb": peak_rss_mb()}

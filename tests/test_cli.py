@@ -24,8 +24,8 @@ def jaxsph(*args, cwd=None):
     (["run", "dam_break", "--set", "kernel=gauss"], "kernel"),
     (["run", "dam_break", "--config", "missing.toml"], "--config"),
     (["sweep", "waterfall", "--heights", "abc"], "--heights"),
-    (["sweep", "waterfall", "--batching", "tile"], "--batching"),
-    (["sweep", "waterfall", "--batching", "tile", "--no-autodiff", "--set", "seed_faithful=true"], "--batching"),
+    (["sweep", "waterfall", "--batching", "map"], "--batching"),  # map gives no autodiff
+    (["sweep", "waterfall", "--batching", "tile", "--no-autodiff"], "--batching"),  # no longer offered
     (["validate", "nope"], "case"),
 ])
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, args, field):

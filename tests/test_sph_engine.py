@@ -77,6 +77,34 @@ def test_vmap_over_sound_speed_equals_separate_runs():
     assert np.abs(np.asarray(batch.rho[0]) - np.asarray(batch.rho[1])).max() > 1e-3  # the members differ
 
 
+def _stack(*trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def test_batched_driver_equals_separate_runs_and_regrows():
+    """``simulate(batched=True)`` (chunks member after member, own lists and params) = one ``simulate`` per member,
+    also after a forced overflow (3 slots per particle) made it regrow; a NaN in member 1 is named."""
+    from jaxsph.scenes import dam_break
+    from jaxsph.config import override
+    s = dam_break.build(override(dam_break.DamBreakConfig(), dict(dp=str(0.05715 / 10), t_end="0.03")))
+    c0s = [float(s.params.c0), 1.5 * float(s.params.c0)]
+    ps = [s.params._replace(c0=jnp.asarray(c, s.params.c0.dtype)) for c in c0s]
+    observe = lambda st, p, c: {"ke": 0.5 * jnp.sum(st.vel ** 2)}
+    batch = simulate(s.model, _stack(*ps), _stack(s.state0, s.state0), _stack(s.consts, s.consts), s.n_steps,
+                     observe, progress=False, batched=True, capacity=3, chunk=20)
+    assert batch.regrows >= 1 and batch.observables["ke"].shape == (s.n_steps, 2)
+    for b, p in enumerate(ps):
+        one = simulate(s.model, p, s.state0, s.consts, s.n_steps, observe, progress=False)
+        np.testing.assert_allclose(np.asarray(batch.state.pos[b]), np.asarray(one.state.pos), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(batch.observables["ke"][:, b], one.observables["ke"], rtol=1e-5)
+    assert np.abs(np.asarray(batch.state.rho[0] - batch.state.rho[1])).max() > 1e-3  # the members differ
+    bad = s.state0._replace(vel=s.state0.vel.at[7, 0].set(jnp.nan))
+    with pytest.raises(SimulationError) as e:
+        simulate(s.model, _stack(*ps), _stack(s.state0, bad), _stack(s.consts, s.consts), s.n_steps,
+                 progress=False, batched=True)
+    assert e.value.flags & Flag.NAN and e.value.step == 0 and "batch member 1" in str(e.value)
+
+
 def test_forced_overflow_is_recovered_and_equals_a_clean_run():
     from jaxsph.scenes import dam_break
     from jaxsph.config import override

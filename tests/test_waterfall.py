@@ -83,25 +83,25 @@ def test_sweep_keys_and_batch_equals_single(tmp_path):
     assert (tmp_path / "sweep_mean.png").exists() and (tmp_path / "sweep_energy.png").exists()
 
 
-def test_tiled_sweep_equals_the_vmapped_sweep():
-    """Members side by side in one simulation (sweep_tiled) = the vmapped batch (sweep_core), member by member,
-    including the FD members; a tiled member never sees another member's particles."""
-    from jaxsph.waterfall import sweep_tiled
+def test_mapped_sweep_equals_the_vmapped_sweep():
+    """The batched host driver, chunks member after member (sweep_mapped) = the vmapped batch (sweep_core),
+    member by member, including the FD members."""
+    from jaxsph.waterfall import sweep_mapped
     over = dict(COARSE, t_end=0.05)
-    raw_t, wf, _ = sweep_tiled([0.4, 0.5], over, fd_step=0.01)
+    raw_m, wf, _ = sweep_mapped([0.4, 0.5], over, fd_step=0.01)
     raw_v, _, _ = sweep_core([0.4, 0.5], over, fd_step=0.01, autodiff=False)
-    assert raw_t["tiled_particles"] == 6 * wf.layout.n and raw_t["n_steps"] == raw_v["n_steps"]
+    assert raw_m["batch_particles"] == 6 * wf.layout.n and raw_m["n_steps"] == raw_v["n_steps"]
     # in 0.05 s no water has reached the hard box yet (E_zone = 0 in both), so compare the series that move;
-    # measured differences (summation order only): E_zone_smooth 5e-6, E_total 2e-7 of their maxima
+    # measured differences: E_zone_smooth 8e-8 of its maximum, the others 0
     for key in ("obs", "obs_fd"):
         for k in ("E_zone_smooth", "E_total", "E_kin"):
-            a, b = np.asarray(raw_t[key][k]), np.asarray(raw_v[key][k])
+            a, b = np.asarray(raw_m[key][k]), np.asarray(raw_v[key][k])
             assert a.shape == b.shape and float(np.abs(b).max()) > 0
             np.testing.assert_allclose(a, b, rtol=0, atol=5e-5 * float(np.abs(b).max()))
     # the members differ (a test that cannot fail otherwise): heights 0.4 and 0.5 give different energies
-    assert abs(float(raw_t["obs"]["E_total"][0, -1]) - float(raw_t["obs"]["E_total"][1, -1])) > 1.0
+    assert abs(float(raw_m["obs"]["E_total"][0, -1]) - float(raw_m["obs"]["E_total"][1, -1])) > 1.0
     r = sweep_waterfall([0.4, 0.5], over, None, fd_step=0.01, progress=False, autodiff=False)
-    assert r["batching"] == "tile" and r["dE_dH_fd"] is not None and r["dE_dH_autodiff"] is None
+    assert r["batching"] == "map" and r["dE_dH_fd"] is not None and r["dE_dH_autodiff"] is None
 
 
 def _coarse_inflow_run(t_end, **kw):
@@ -211,35 +211,3 @@ def test_inflow_run_resumes_bit_for_bit(tmp_path):
         assert x.dtype == y.dtype and np.array_equal(x, y), k
     assert float(full.state.ledger[0]) > 0  # columns were released before and after the checkpoint
     np.testing.assert_array_equal(np.asarray(full.observables["E_in"]), np.asarray(resumed.observables["E_in"]))
-
-
-def test_member_neighbour_list_equals_each_members_own_list():
-    """The tiled sweep's list (``NeighborSpec.members``): every row holds exactly its member's jax-md neighbours
-    (mapped to tiled ids), although all members overlap in space (each keeps its own coordinates); a rebuild
-    happens only past the skin, and an overflow in any member sets the tiled list's overflow bit."""
-    import dataclasses
-
-    from jaxsph import neighbors as nb
-    from jaxsph.waterfall import tiled_problem
-    tp = tiled_problem([0.35, 0.45, 0.6], COARSE)
-    spec = tp.model.spec
-    B, n = tp.rows.shape
-    assert spec.members == B and nb.merge_members(nb.split_members(tp.state0.pos, spec), spec).shape == (B * n, 2)
-    fn_tiled, fn_one = nb.make(spec), nb.make(spec._replace(members=1, segments=()))
-    tiled = nb.allocate(fn_tiled, tp.state0.pos, spec)
-    idx = np.asarray(tiled.idx)
-    assert idx.shape[0] == B * n
-    for b in range(B):
-        own = fn_one.allocate(tp.state0.pos[tp.rows[b]])
-        ext = np.append(tp.rows[b], B * n)
-        for i in range(0, n, 7):
-            want = set(ext[np.asarray(own.idx[i])]) - {B * n}
-            got = set(idx[tp.rows[b][i]]) - {B * n}
-            assert got == want and got <= set(tp.rows[b]), (b, i)
-    same = tiled.update(tp.state0.pos + 0.2 * spec.skin)  # within half the skin: kept
-    assert same.reference_position is tiled.reference_position or np.array_equal(
-        np.asarray(same.reference_position), np.asarray(tiled.reference_position))
-    moved = tiled.update(tp.state0.pos + 0.6 * spec.skin)
-    np.testing.assert_array_equal(np.asarray(moved.reference_position), np.asarray(tp.state0.pos + 0.6 * spec.skin))
-    small = nb._rebuild_with(fn_tiled, tp.state0.pos, tiled, spec, max_occupancy=4)
-    assert nb.overflowed(small) and not nb.overflowed(tiled)

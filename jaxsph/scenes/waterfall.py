@@ -284,7 +284,7 @@ def params_for(cfg: WaterfallConfig, physics, H=None) -> SPHParams:
 class Waterfall:
     """Everything H-independent of a waterfall (model, layout, static params) plus jnp builders in H."""
 
-    def __init__(self, cfg: WaterfallConfig, outside_height=None):
+    def __init__(self, cfg: WaterfallConfig):
         check_dtype(cfg)
         cfg.validate()
         self.cfg = cfg
@@ -294,7 +294,7 @@ class Waterfall:
         self.dtype = jnp.dtype(cfg.dtype)
         self.spec = NeighborSpec(box=self.layout.box, cutoff=self.physics.cutoff, skin=0.3 * cfg.dp)
         self.engine = make_model(self.physics, self.spec,
-                                 self.make_outside(cfg.height if outside_height is None else outside_height),
+                                 self.make_outside(),
                                  n_fluid=self.layout.n_fluid)
         self.model = self.with_feed(self.engine)
         self.mass = cfg.rho0 * cfg.dp ** 2
@@ -308,16 +308,20 @@ class Waterfall:
         self.consts = Consts(jnp.asarray(is_fluid), nrm)
         self.n_steps = int(math.ceil(cfg.t_end / float(params_for(cfg, self.physics).dt) - 1e-9))
 
-    def make_outside(self, H):
+    def make_outside(self, H=None):
         """Fluid inside a wall: more than one spacing past its surface, i.e. beyond the first wall layer.
-        Inflow feed: the right wall is the weir (up to weir_height), and the reserve lot right of it is no wall."""
+        Inflow feed: the right wall is the weir (up to weir_height), and the reserve lot right of it is no wall.
+        ``H`` None: the ledge height is read from the positions (the top shelf row, as ``height_of``), so one
+        model serves every member of a height sweep."""
         lay, dp = self.layout, self.cfg.dp
         ox, oy = lay.origin
         x_e, L = lay.x_edge, lay.tank_length
         weir = self.cfg.weir_height
+        H_given = H
 
         def outside(x):
             px, py = x[:, 0] - ox, x[:, 1] - oy
+            H = jax.lax.stop_gradient(py[lay.i_shelf] + 0.5 * dp) if H_given is None else H_given
             if not lay.inflow:
                 return (py < -dp) | (px > L + dp) | (px < -dp) | ((px < x_e - dp) & (py < H - dp))
             weir_wall = (px > L + dp) & (px < lay.x_out) & (py < weir - dp)
@@ -326,7 +330,7 @@ class Waterfall:
 
     # ------------------------------------------------------------------------------------- open boundaries
 
-    def feed(self, new: State, old: State, p, members: int = 1) -> State:
+    def feed(self, new: State, old: State, p) -> State:
         """Inflow and outflow after one SPH step (inflow feed; fixed shapes, status per particle, 0 parked,
         1 buffer, 2 flowing):
 
@@ -343,21 +347,16 @@ class Waterfall:
         so release and spawn times do not depend on H and positions stay affine in H (jvp and grad through them).
         ``ledger`` accumulates the released particles' energy m (g y + U^2/2) and the parked ones' m (g y + v^2/2)
         (J/m).  Source: buffer-zone inlets of Federico et al. 2012 / Tafuni et al. 2018, simplified to one
-        prescribed velocity.  ``members`` B > 1: a tiled state (``with_feed``), each member fed on its own
-        reshaped fluid block (vmap, no gather)."""
+        prescribed velocity."""
         lay = self.layout
-        nf, nw, B = lay.n_fluid, lay.n_wall, int(members)
-        shelf = B * nf + nw * np.arange(B)  # each member's first shelf particle (its y is H - dp/2)
-        blk = lambda x: x[: B * nf].reshape((B, nf) + x.shape[1:])
-        H = old.pos[shelf, 1] - float(lay.origin[1]) + 0.5 * lay.dp
-        single = old.ledger.ndim == 1
-        rho = None if new.rho is None else blk(new.rho)
-        pos, vel, r_f, st, ledger = jax.vmap(self.feed_fluid, in_axes=(0, 0, 0, 0, 0, 0, 0, None))(
-            blk(new.pos), blk(new.vel), rho, blk(old.status), blk(old.pos), H,
-            old.ledger[None] if single else old.ledger, p)
-        full = lambda a, b: jnp.concatenate([a.reshape((B * nf,) + a.shape[2:]).astype(b.dtype), b[B * nf:]])
+        nf = lay.n_fluid
+        H = old.pos[lay.i_shelf, 1] - float(lay.origin[1]) + 0.5 * lay.dp  # the top shelf row sits at H - dp/2
+        rho = None if new.rho is None else new.rho[:nf]
+        pos, vel, r_f, st, ledger = self.feed_fluid(new.pos[:nf], new.vel[:nf], rho, old.status[:nf], old.pos[:nf],
+                                                    H, old.ledger, p)
+        full = lambda a, b: jnp.concatenate([a.astype(b.dtype), b[nf:]])
         return State(full(pos, new.pos), full(vel, new.vel), None if rho is None else full(r_f, new.rho),
-                     full(st, old.status), ledger[0] if single else ledger)
+                     full(st, old.status), ledger)
 
     def feed_fluid(self, pos, vel, rho, st, old_pos, H, ledger, p):
         """``feed`` on the fluid rows only: (pos, vel, rho, status, ledger) after the open boundaries."""
@@ -405,25 +404,21 @@ class Waterfall:
         ledger = ledger + jnp.stack([e_in, e_out]).astype(ledger.dtype)
         return pos, vel, rho, st, ledger
 
-    def with_feed(self, engine, members=None):
+    def with_feed(self, engine):
         """The model with ``feed`` after each step and the INFLOW flag in its check (inflow feed; else
-        ``engine``).  ``members`` B: a tiled state (``sweep_tiled``: the fluid rows of all B members first, member
-        b's at [b n_fluid, (b+1) n_fluid), then the wall rows, member b's at B n_fluid + b n_wall ...; ledger
-        (B, 2)); the feed then runs per member on reshaped fluid blocks (vmap, no gather)."""
+        ``engine``)."""
         if not self.layout.inflow:
             return engine
         lay = self.layout
-        nf, B = lay.n_fluid, int(members or 1)
-        n_buffer = lay.n_buf * lay.n_y
+        nf, n_buffer = lay.n_fluid, lay.n_buf * lay.n_y
 
         def step(state, nbrs, p, consts):
             new = engine.step(state, nbrs, p, consts)
-            return self.feed(new._replace(status=state.status, ledger=state.ledger), state, p, B)
+            return self.feed(new._replace(status=state.status, ledger=state.ledger), state, p)
 
         def check(state, p, consts):
             flags, first, crossings = engine.check(state, p, consts)
-            n_buf = jnp.min(jnp.sum(state.status[: B * nf].reshape(B, nf) == 1, -1))
-            dry = n_buf < n_buffer
+            dry = jnp.sum(state.status[:nf] == 1) < n_buffer
             flags = flags | jnp.where(dry, jnp.int32(Flag.INFLOW), 0)
             first = jnp.where(dry & (first < 0), 0, first)
             return flags, first, crossings
