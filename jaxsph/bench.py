@@ -159,9 +159,30 @@ def bench_gather_scatter(n=10_160, k=45, repeats=200) -> dict:
     return out
 
 
+def bench_batched(n_target=10_000, batches=(1, 4, 16), steps=100):
+    """Time per member of the batched host driver (``simulate(batched=True)``: each chunk member after member,
+    own neighbour lists) over a sweep of sound speeds, against one plain ``simulate`` run."""
+    import jax.numpy as jnp
+
+    from jaxsph.run import simulate
+    s = _dam_break(n_target)
+    single = simulate(s.model, s.params, s.state0, s.consts, steps, progress=False).wall_time_s
+    rows = []
+    for b in batches:
+        c0s = float(s.params.c0) * jnp.linspace(1.0, 1.2, b).astype(s.state0.pos.dtype)
+        stack = lambda t: jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b,) + jnp.shape(x)), t)
+        res = simulate(s.model, stack(s.params)._replace(c0=c0s), stack(s.state0), stack(s.consts), steps,
+                       progress=False, batched=True)
+        rows.append(dict(batch=b, n_particles=int(s.state0.pos.shape[0]), n_steps=steps, wall_time_s=res.wall_time_s,
+                         time_per_member_s=res.wall_time_s / b, single_run_s=single,
+                         ratio_over_b_singles=res.wall_time_s / (b * single), compile_time_s=res.compile_time_s,
+                         peak_rss_mb=peak_rss_mb()))
+    return rows
+
+
 def bench(overrides=None, quick=False):
     """The issue-8 suite: SPH 2-D dam break at ~2.5/10/40/160 k particles, DEM 2-D at the same sizes, vmap
-    batches of 1/4/16 sound speeds at 10 k, the gradient of a 500-step run over its forward time (reverse mode
+    batches and batched-driver batches of 1/4/16 sound speeds at 10 k, the gradient of a 500-step run over its forward time (reverse mode
     with per-step checkpointing and forward mode), 3-D SPH at ~30 k and 3-D DEM at 10 k.  ``quick``: 10 k only,
     shorter runs."""
     t0 = time.perf_counter()
@@ -174,6 +195,7 @@ def bench(overrides=None, quick=False):
     out["compile_time_s"] = main["compile_time_s"]
     out["peak_rss_mb"] = peak_rss_mb()
     out["vmap"] = bench_vmap(10_000, (1, 4) if quick else (1, 4, 16), steps=50 if quick else 100)
+    out["batched"] = bench_batched(10_000, (1, 4) if quick else (1, 4, 16), steps=50 if quick else 100)
     steps = 100 if quick else 500
     out["grad"] = [bench_grad(2_500, steps, gradient="reverse"), bench_grad(2_500, steps, gradient="forward")]
     best = min(out["grad"], key=lambda r: r["grad_over_forward"])

@@ -1,6 +1,6 @@
 """The benchmark pieces run and report their fields (figures are printed by `jaxsph bench`, never asserted)."""
 
-from jaxsph.bench import bench_grad, bench_sph_3d
+from jaxsph.bench import bench_batched, bench_grad, bench_sph_3d
 
 
 def test_sph_3d_bench_reports_a_rate_without_overflow():
@@ -13,3 +13,9 @@ def test_grad_bench_forward_and_reverse_agree_on_the_setup():
     rows = [bench_grad(300, steps=5, gradient=g) for g in ("reverse", "forward")]
     assert [r["gradient"] for r in rows] == ["reverse", "forward"]
     assert rows[1]["checkpoint"] == "none" and all(r["grad_over_forward"] > 0 for r in rows)
+
+
+def test_batched_bench_reports_per_member_time_and_ratio():
+    rows = bench_batched(300, (1, 2), steps=5)
+    assert [r["batch"] for r in rows] == [1, 2]
+    assert all(r["time_per_member_s"] > 0 and r["ratio_over_b_singles"] > 0 for r in rows)
