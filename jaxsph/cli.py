@@ -138,7 +138,7 @@ def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False
                    on_frame=lambda k, fr: None if (resume and k == 0) else writer.write(k, fr[0], fr[1]),
                    checkpoint_path=out / "checkpoint.npz", resume=resume,
                    segment_steps=None if every else max(1, setup.n_steps // 20))
-    writer.close()
+    writer.close(prune=True)
     from jaxsph.io.atomic import atomic_path
     with atomic_path(out / "final_state.npz") as tmp:
         np.savez(tmp, **{k: np.asarray(v) for k, v in res.state._asdict().items() if v is not None})

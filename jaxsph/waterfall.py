@@ -142,7 +142,7 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
             write_json(out / "summary.json", summary)
         return summary
     if writer:
-        writer.close()
+        writer.close(prune=True)
     o = {k: np.asarray(v, float) for k, v in res.observables.items()}
     t = res.times
     e0 = float(observe(s0, p, wf.consts)["E_total"])
@@ -207,6 +207,9 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
                            ylim=yl, vmin=0.0, vmax=vmax, title=f"H = {H} m, t = {tt:.2f} s (001 fig. 6)",
                            figsize=(9.0, 5.5))
             snaps.append(path.name)
+        if not resume:  # an earlier run's snapshots at other times
+            for stale in set(f.name for f in out.glob("snapshot_t*.png")) - set(snaps):
+                (out / stale).unlink()
         summary["snapshots"] = snaps
         summary["paraview"] = "particles.pvd"
         if gif:

@@ -173,3 +173,19 @@ def test_mp4_falls_back_to_gif_without_ffmpeg(tmp_path):
         path = animate_particles(tmp_path / "a.mp4", frames, figsize=(2.0, 1.6), dpi=40)
     assert path == tmp_path / "a.gif" and path.read_bytes()[:3] == b"GIF"
     assert any("ffmpeg" in str(w.message) for w in rec)
+
+
+def test_a_finished_run_prunes_an_earlier_runs_frames_only(tmp_path):
+    """A new run into the directory of a longer earlier one: ``close(prune=True)`` removes the earlier run's
+    frames the new pvd does not list, keeps the new frames and files of other names."""
+    with FrameWriter(tmp_path) as w:
+        for k in range(4):
+            w.write(10 * k, 0.1 * k, make_frame(2, seed=k))
+    (tmp_path / "frames" / "notes.txt").write_text("mine")
+    w = FrameWriter(tmp_path)
+    w.write(0, 0.0, make_frame(2))
+    w.write(10, 0.1, make_frame(2))
+    w.close(prune=True)
+    names = sorted(f.name for f in (tmp_path / "frames").iterdir())
+    assert names == ["notes.txt", "particles_000000.vtu", "particles_000010.vtu"]
+    assert [p.name for _, p in read_pvd(tmp_path / "particles.pvd")] == names[1:]

@@ -52,7 +52,12 @@ def test_zone_energy_hand_computed():
 
 
 def test_run_budget_and_outputs(tmp_path):
+    (tmp_path / "frames").mkdir()
+    stale = [tmp_path / "snapshot_t9.99.png", tmp_path / "frames" / "particles_999999.vtu"]  # a longer earlier run
+    for f in stale:
+        f.write_bytes(b"old")
     s = run_waterfall(dict(COARSE, feed="reservoir"), tmp_path, progress=False, n_frames=2)
+    assert not any(f.exists() for f in stale) and all((tmp_path / n).is_file() for n in s["snapshots"])
     assert s["E_mean"] is not None and s["n_particles"] > 0
     assert s["budget_residual"] < 1e-6 * abs(s["E_total_0"]) + 1e-6
     # the fluid starts at rest: E_total(0) is the potential energy; little is lost in 0.01 s

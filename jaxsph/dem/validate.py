@@ -270,7 +270,7 @@ def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, f
                        on_frame=on_frame if writer is not None else None,
                        checkpoint_path=out / "checkpoint.npz" if out is not None else None, resume=resume)
     if writer is not None:
-        writer.close()
+        writer.close(prune=True)
         if animate and res.frames:
             from jaxsph.io import animate_particles
             from jaxsph.io.frames import read_frames

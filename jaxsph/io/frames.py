@@ -216,11 +216,19 @@ class FrameWriter:
     def _write_pvd(self) -> Path:
         return write_pvd(self.pvd_path, [(t, f) for _, (t, f) in sorted(self._entries.items())])
 
-    def close(self) -> Path:
-        """Write the final pvd (also when no frame was written); returns its path.  Idempotent."""
+    def close(self, prune: bool = False) -> Path:
+        """Write the final pvd (also when no frame was written); returns its path.  Idempotent.  ``prune`` (a
+        finished run): delete ``frames/{name}_*.vtu`` files the pvd does not list (left by an earlier, longer
+        run into the same directory)."""
         if not self.closed:
             self._write_pvd()
             self.closed = True
+        if prune:
+            keep = {Path(f).name for _, f in self._entries.values()}
+            pat = re.compile(rf"{re.escape(self.name)}_\d+\.vtu")
+            for f in self.frames_dir.iterdir():
+                if pat.fullmatch(f.name) and f.name not in keep:
+                    f.unlink()
         return self.pvd_path
 
     def __enter__(self):
