@@ -29,6 +29,7 @@ class NeighborSpec(NamedTuple):
     skin: float
     periodic: bool = False
     capacity_multiplier: float = 1.25
+    wall_from: int | None = None  # rows >= wall_from are walls: wall-wall pairs are left out of the list
 
 
 def displacement_fn(spec: NeighborSpec):
@@ -45,7 +46,21 @@ def make(spec: NeighborSpec):
                       "on some axis: jax-md falls back to an O(N^2) search", stacklevel=2)
     return partition.neighbor_list(displacement_fn(spec), jnp.asarray(box), spec.cutoff,
                                    dr_threshold=spec.skin, capacity_multiplier=spec.capacity_multiplier,
-                                   format=partition.Dense)
+                                   format=partition.Dense, custom_mask_function=_wall_mask(spec.wall_from))
+
+
+def _wall_mask(wall_from):
+    """jax-md custom mask dropping wall-wall candidates (row and neighbour both >= ``wall_from``): no SPH term
+    uses them (wall rows only extrapolate from fluid neighbours), and in the dense list they set the capacity
+    of every row (a wall corner held 26-28 neighbours where the fluid held 25)."""
+    if wall_from is None:
+        return None
+
+    def mask(idx):
+        n = idx.shape[0]
+        wall_row = (jnp.arange(n) >= wall_from)[:, None]
+        return jnp.where(wall_row & (idx >= wall_from), n, idx)
+    return mask
 
 
 def _rebuild_with(fn, pos, template, spec: NeighborSpec, max_occupancy=None, cell_capacity=None):

@@ -296,10 +296,11 @@ def _members(heights, fd_step):
 def _batch_nbrs(wf: Waterfall, Hs, headroom=1.25):
     """Worst-case batch neighbour lists with ``headroom`` x the start's capacity: a batch cannot regrow mid-run
     (an overflow re-runs it whole), and the main job's counts stayed within 1.22 x its start capacity (32 -> 39)."""
-    fn = nb.make(wf.spec)
+    spec = wf.model.spec
+    fn = nb.make(spec)
     pos = jax.vmap(lambda H: wf.initial_state(H).pos)(jnp.asarray(Hs, wf.dtype))
-    nbrs = nb.allocate_batch(fn, pos, wf.spec)
-    return fn, pos, nb.grow_batch(fn, pos, wf.spec, nbrs, factor=headroom)
+    nbrs = nb.allocate_batch(fn, pos, spec)
+    return fn, pos, nb.grow_batch(fn, pos, spec, nbrs, factor=headroom)
 
 
 def _health_list(health):
@@ -371,7 +372,7 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
         over = bool(np.any(np.asarray(out[3]))) or (F and bool(np.any(np.asarray(out[4][2]))))
         if not over:
             break
-        nbrs = nb.grow_batch(fn, pos, wf.spec, nbrs, factor=1.25)
+        nbrs = nb.grow_batch(fn, pos, wf.model.spec, nbrs, factor=1.25)
     else:
         if bar is not None:
             bar.close()

@@ -105,6 +105,28 @@ def test_batched_driver_equals_separate_runs_and_regrows():
     assert e.value.flags & Flag.NAN and e.value.step == 0 and "batch member 1" in str(e.value)
 
 
+def test_wall_wall_pairs_are_left_out_and_change_nothing():
+    """The model's list (``NeighborSpec.wall_from`` = n_fluid) keeps every fluid row's neighbours, drops only the
+    wall neighbours of wall rows, and 30 steps with it equal 30 steps with the full list."""
+    from jaxsph.scenes import dam_break
+    from jaxsph.config import override
+    s = dam_break.build(override(dam_break.DamBreakConfig(), dict(dp=str(0.05715 / 8), t_end="0.01")))
+    n, nf = s.state0.pos.shape[0], int(np.sum(np.asarray(s.consts.is_fluid)))
+    assert s.model.spec.wall_from == nf
+    full_spec = s.model.spec._replace(wall_from=None)
+    lean = nb.allocate(nb.make(s.model.spec), s.state0.pos, s.model.spec)
+    full = nb.allocate(nb.make(full_spec), s.state0.pos, full_spec)
+    rows = lambda nbrs, i: set(np.asarray(nbrs.idx[i]).tolist()) - {n}
+    for i in range(0, n, 5):
+        want = rows(full, i) if i < nf else {j for j in rows(full, i) if j < nf}
+        assert rows(lean, i) == want, i
+    assert lean.max_occupancy <= full.max_occupancy and any(rows(full, i) - rows(lean, i) for i in range(nf, n))
+    a = rollout(s.model, s.params, s.state0, s.consts, lean, 30)[0]
+    b = rollout(s.model, s.params, s.state0, s.consts, full, 30)[0]
+    np.testing.assert_allclose(np.asarray(a.pos), np.asarray(b.pos), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(a.rho), np.asarray(b.rho), rtol=1e-5)
+
+
 def test_forced_overflow_is_recovered_and_equals_a_clean_run():
     from jaxsph.scenes import dam_break
     from jaxsph.config import override

@@ -45,7 +45,8 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
 
     ``n_fluid``: the particles are ordered fluid first (``consts.is_fluid == arange(N) < n_fluid``, as every
     scene builds them); the fluid terms are then evaluated on the fluid rows of the neighbour list only and the
-    wall extrapolation on the wall rows only.  ``None`` evaluates every term on every row and masks (any order).
+    wall extrapolation on the wall rows only, and the model's neighbour list leaves wall-wall pairs out
+    (``NeighborSpec.wall_from``).  ``None`` evaluates every term on every row and masks (any order).
     ``check_box``: the box of the left-box check (default ``spec.box``).
     """
     ph = physics
@@ -54,6 +55,8 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
     disp = displacement_fn(spec)
     _, shift = space.periodic(jnp.asarray(spec.box)) if spec.periodic else space.free()
     split = n_fluid is not None
+    if split:
+        spec = spec._replace(wall_from=int(n_fluid))
     F = slice(0, n_fluid) if split else slice(None)  # rows that carry fluid terms
     W = slice(n_fluid, None) if split else slice(None)  # rows that carry wall terms
 
