@@ -94,9 +94,11 @@ def bench_grad(n_target=2_500, steps=500, checkpoint="step", gradient="reverse")
                 grad_over_forward=out["grad"] / out["forward"])
 
 
-def bench_sph_3d(n_target=30_000, steps=100, dtype="float32"):
+def bench_sph_3d(n_target=30_000, steps=100, dtype="float32", speed=0.05):
     """3-D SPH step throughput: a periodic cube of fluid (continuity, Tait, artificial viscosity, delta-SPH,
-    no walls, no gravity) with random velocities of 5 % of c0; particle-steps/s without compilation."""
+    no walls, no gravity) with random velocities of std ``speed`` c0; particle-steps/s without compilation.
+    At the default 5 % the fastest particles pass half the skin every ~2 steps, so the figure is dominated by
+    neighbour rebuilds (``neighbour_rebuilds`` counts them); ``speed`` = 0.005 measures the step itself."""
     import jax.numpy as jnp
     import numpy as np
 
@@ -113,7 +115,7 @@ def bench_sph_3d(n_target=30_000, steps=100, dtype="float32"):
     pos = geometry.lattice([0.0] * 3, [side * dp] * 3, dp)
     rng = np.random.default_rng(0)
     c0 = 10.0
-    vel = rng.normal(0.0, 0.05 * c0, pos.shape)
+    vel = rng.normal(0.0, speed * c0, pos.shape)
     spec = nb.NeighborSpec(box=(side * dp,) * 3, cutoff=ph.cutoff, skin=0.3 * dp, periodic=True)
     model = make_model(ph, spec, n_fluid=len(pos))
     dt_ = jnp.dtype(dtype)
@@ -129,7 +131,7 @@ def bench_sph_3d(n_target=30_000, steps=100, dtype="float32"):
     t0 = time.perf_counter()
     out, nb_out = jax.block_until_ready(f(st, nbrs))
     wall = time.perf_counter() - t0
-    return dict(n_particles=len(pos), n_steps=steps, particle_steps_per_s=len(pos) * steps / wall,
+    return dict(n_particles=len(pos), n_steps=steps, speed_over_c0=speed, particle_steps_per_s=len(pos) * steps / wall,
                 step_ms=1e3 * wall / steps, compile_time_s=compile_s, neighbour_capacity=int(nbrs.max_occupancy),
                 overflow=bool(np.any(np.asarray(nb_out.did_buffer_overflow))), dtype=dtype,
                 peak_rss_mb=peak_rss_mb())
@@ -205,7 +207,7 @@ def bench(overrides=None, quick=False):
     out["dem_2d"] = [bench_dem(n, friction=False, dim=2) for n in sizes] + [bench_dem(10_000, friction=True, dim=2)]
     if not quick:
         out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3)]
-        out["sph_3d"] = [bench_sph_3d(30_000)]
+        out["sph_3d"] = [bench_sph_3d(30_000), bench_sph_3d(30_000, speed=0.005)]
         out["gather_vs_scatter"] = bench_gather_scatter()
     if jax.devices()[0].platform == "gpu":  # issue 8's GPU target: 2-D SPH at one million particles
         out["sph_2d"].append(bench_sph_dam_break(1_000_000, steps=200, overrides=overrides))

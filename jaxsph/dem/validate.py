@@ -206,11 +206,15 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
     def run(s, nn):
         return rollout(model, p, s, c, nn, n_steps)[0::3]  # (state, nbrs)
 
-    t0 = time.perf_counter()
-    f = jax.jit(run).lower(s0, nbrs).compile()
-    t_compile = time.perf_counter() - t0
-    (st, nbo), _ = timed(f, s0, nbrs)  # warm
-    (st, nbo), wall = timed(f, st, nbo)
+    for _ in range(4):  # an overflowed run dropped neighbours: its figure is invalid, so grow and run again
+        t0 = time.perf_counter()
+        f = jax.jit(run).lower(s0, nbrs).compile()
+        t_compile = time.perf_counter() - t0
+        timed(f, s0, nbrs)  # warm
+        (st, nbo), wall = timed(f, s0, nbrs)
+        if not bool(jnp.any(nbo.did_buffer_overflow)):
+            break
+        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.5)
     return dict(case="dem_bench", n_particles=n_particles, dim=dim, friction=friction, contact_law=contact_law,
                 dtype=dtype, n_steps=n_steps, neighbours_per_particle=int(nbrs.idx.shape[1]),
                 overflow=bool(jnp.any(nbo.did_buffer_overflow)), wall_time_s=wall, compile_time_s=t_compile,
