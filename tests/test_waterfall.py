@@ -154,7 +154,7 @@ def test_inflow_outlet_parks_and_books_the_energy():
     org = lay.origin
     x = np.array([lay.x_out + 0.01, 0.05])
     v = np.array([0.7, -0.2])
-    s = s._replace(pos=s.pos.at[i].set(x + org), vel=s.vel.at[i].set(v))
+    s = s._replace(pos=s.pos.at[i].set((x + org).astype(s.pos.dtype)), vel=s.vel.at[i].set(v.astype(s.vel.dtype)))
     out = wf.feed(s, s, p)
     # booked as outflow at once, left where it is (status 3) until the next column spawns
     want = float(wf.mass) * (wf.cfg.g * 0.05 + 0.5 * float(v @ v))
