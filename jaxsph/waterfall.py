@@ -7,8 +7,10 @@
   height H_b and its finite-difference members H_b +- fd_step in ONE jit-compiled call: ``jax.jvp`` of the
   vmapped run over the B heights (primal = the runs, tangent = d/dH of every observable) and the plain vmapped
   run over the 2B FD heights (``batched_rollout``).  Writes sweep.json, sweep_energy.png (fig. 12), sweep_mean.png (fig. 13).
+  Without autodiff (``method="map"``, the default then on one device): ``sweep_mapped``, one batched host-driver
+  simulation that steps each chunk member after member.
 - ``ad_vs_fd_vs_length(t_ends, heights, overrides, fd_step)``: how AD and FD agree as the run gets longer.
-- ``benchmark_step_rate(overrides, n_steps)`` and ``benchmark_batch(overrides, B, n_steps)``.
+- ``benchmark_step_rate(overrides, n_steps)``; batch cost: ``studies/waterfall_batch_cost.py``.
 
 The differentiated quantity is the time mean of the smooth-window zone energy E_zone_smooth (J/m); the hard-box
 mean E_mean is reported next to it.  H enters the run through the initial positions (ledge, reservoir), the
@@ -548,22 +550,5 @@ def benchmark_step_rate(overrides: Optional[dict] = None, n_steps: int = 300) ->
             "dt": float(p.dt), "t_end": cfg.t_end}
 
 
-def benchmark_batch(overrides: Optional[dict] = None, B: int = 3, n_steps: int = 200, h0: float = 0.35,
-                    h1: float = 0.55, method: str = "vmap") -> dict:
-    """Wall time of a B-member primal batch against one member; ratio = batch / (B x single).  ``method``:
-    "vmap" (one vmapped jit, ``sweep_core``) or "map" (mapped chunks, ``sweep_mapped``)."""
-    hs = list(np.linspace(h0, h1, B)) if B > 1 else [h1]
-    if method == "map":
-        _, _, t1 = sweep_mapped([h1], overrides, fd_step=0.0, n_steps=n_steps)
-        _, _, tb = sweep_mapped(hs, overrides, fd_step=0.0, n_steps=n_steps)
-    else:
-        _, _, t1 = sweep_core([h1], overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
-        _, _, tb = sweep_core(hs, overrides, fd_step=0.0, autodiff=False, n_steps=n_steps)
-    return {"B": B, "n_steps": n_steps, "method": method, "single_s": t1["wall_time_s"], "batch_s": tb["wall_time_s"],
-            "ratio_batch_over_B_singles": tb["wall_time_s"] / (B * t1["wall_time_s"]),
-            "batch_memory_mb": tb["batch_memory_mb"], "single_memory_mb": t1["batch_memory_mb"],
-            "peak_rss_mb": tb.get("peak_rss_mb")}
-
-
 __all__ = ["run_waterfall", "sweep_waterfall", "sweep_core", "sweep_mapped", "ad_vs_fd_vs_length", "benchmark_step_rate",
-           "benchmark_batch", "geometry_figure", "make_config"]
+           "geometry_figure", "make_config"]
