@@ -50,5 +50,6 @@ class SimulationError(RuntimeError):
     def __init__(self, flags: int, step: int, time: float, particle: int, where: str = ""):
         self.flags, self.step, self.time, self.particle = int(flags), int(step), float(time), int(particle)
         self.where = where
+        self.member = -1  # batched runs: the member that raised it
         super().__init__(f"simulation stopped at step {self.step} (t = {self.time:.6g} s), particle {self.particle}"
                          f"{' of ' + where if where else ''}: {describe(self.flags)}")

@@ -213,8 +213,10 @@ def raise_on(health: Health, dt: float, fatal: int = FATAL_DEFAULT):
         if np.ndim(h.step):
             b = int(np.argmax(np.asarray(h.step) >= 0))
             dt_b = np.ravel(np.asarray(dt))
-            raise SimulationError(int(h.first_flags[b]), int(h.step[b]), (int(h.step[b]) + 1) * float(dt_b[b % dt_b.size]),
+            err = SimulationError(int(h.first_flags[b]), int(h.step[b]), (int(h.step[b]) + 1) * float(dt_b[b % dt_b.size]),
                                   int(h.particle[b]), f"batch member {b}")
+            err.member = b
+            raise err
         raise SimulationError(int(h.first_flags), step, (step + 1) * float(dt), int(h.particle))
 
 

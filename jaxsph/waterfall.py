@@ -422,7 +422,7 @@ def sweep_mapped(heights, overrides: Optional[dict] = None, fd_step: float = 0.0
     try:
         res = simulate(wf.model, params, state0, consts, steps, wf.observer(), progress=progress, batched=True)
     except SimulationError as e:
-        member = int(e.where.split()[-1]) if e.where.startswith("batch member") else -1
+        member = e.member
         raise SimulationError(e.flags, e.step, e.time, e.particle,
                               f"sweep member {member} (H = {all_h[member]:.4g} m)" if member >= 0 else "") from e
     obs = {k: np.swapaxes(np.asarray(v), 0, 1) for k, v in res.observables.items()}  # (members, steps)

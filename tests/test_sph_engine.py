@@ -102,7 +102,7 @@ def test_batched_driver_equals_separate_runs_and_regrows():
     with pytest.raises(SimulationError) as e:
         simulate(s.model, _stack(*ps), _stack(s.state0, bad), _stack(s.consts, s.consts), s.n_steps,
                  progress=False, batched=True)
-    assert e.value.flags & Flag.NAN and e.value.step == 0 and "batch member 1" in str(e.value)
+    assert e.value.flags & Flag.NAN and e.value.step == 0 and "batch member 1" in str(e.value) and e.value.member == 1
 
 
 def test_wall_wall_pairs_are_left_out_and_change_nothing():

@@ -348,12 +348,10 @@ class Waterfall:
         ``ledger`` accumulates the released particles' energy m (g y + U^2/2) and the parked ones' m (g y + v^2/2)
         (J/m).  Source: buffer-zone inlets of Federico et al. 2012 / Tafuni et al. 2018, simplified to one
         prescribed velocity."""
-        lay = self.layout
-        nf = lay.n_fluid
-        H = old.pos[lay.i_shelf, 1] - float(lay.origin[1]) + 0.5 * lay.dp  # the top shelf row sits at H - dp/2
+        nf = self.layout.n_fluid
         rho = None if new.rho is None else new.rho[:nf]
         pos, vel, r_f, st, ledger = self.feed_fluid(new.pos[:nf], new.vel[:nf], rho, old.status[:nf], old.pos[:nf],
-                                                    H, old.ledger, p)
+                                                    self.height_of(old), old.ledger, p)
         full = lambda a, b: jnp.concatenate([a.astype(b.dtype), b[nf:]])
         return State(full(pos, new.pos), full(vel, new.vel), None if rho is None else full(r_f, new.rho),
                      full(st, old.status), ledger)
