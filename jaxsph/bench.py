@@ -97,8 +97,8 @@ def bench_grad(n_target=2_500, steps=500, checkpoint="step", gradient="reverse")
 def bench_sph_3d(n_target=30_000, steps=100, dtype="float32", speed=0.05):
     """3-D SPH step throughput: a periodic cube of fluid (continuity, Tait, artificial viscosity, delta-SPH,
     no walls, no gravity) with random velocities of std ``speed`` c0; particle-steps/s without compilation.
-    At the default 5 % the fastest particles pass half the skin every ~2 steps, so the figure is dominated by
-    neighbour rebuilds (``neighbour_rebuilds`` counts them); ``speed`` = 0.005 measures the step itself."""
+    At the default 5 % the list is rebuilt every ~3 steps (7 in 20 measured; a forced rebuild took 1.4 s at 30 k
+    particles, 138 slots), so the figure is dominated by rebuilds; ``speed`` = 0.005 measures the step itself."""
     import jax.numpy as jnp
     import numpy as np
 
