@@ -13,6 +13,7 @@ Two entry points share one step body:
 from __future__ import annotations
 
 import math
+from functools import partial
 import sys
 import time
 from typing import Callable, NamedTuple, Optional
@@ -66,8 +67,10 @@ def _pack(nbrs):
 
 
 def _unpack(nbrs):
+    """The int32 ids of a packed list, converted once (the barrier keeps XLA from fusing the conversion into
+    every consumer: a forward pass measured 5-10 % slower that way)."""
     import dataclasses
-    return dataclasses.replace(nbrs, idx=nbrs.idx.astype(jnp.int32))
+    return dataclasses.replace(nbrs, idx=lax.optimization_barrier(nbrs.idx.astype(jnp.int32)))
 
 
 def _body(model, params, consts, observe, fatal, k_end=None, compact=False):
@@ -96,6 +99,31 @@ def _body(model, params, consts, observe, fatal, k_end=None, compact=False):
     return body
 
 
+def _remat_body(model, params, consts, observe, fatal, compact=False):
+    """One step for the rematerialising options: the physics step and the observables under
+    ``jax.checkpoint``, then flags and the neighbour update for the new positions (the carried list is the
+    one of the carried state).  The update (a jax-md rebuild costs ~10 ms at 10 k particles; the dam break
+    rebuilds ~110 times in 2 000 steps) and the flags take no part in the derivative and so are not recomputed
+    in the backward pass, as they are when the whole step is rematerialised."""
+
+    @partial(jax.checkpoint, prevent_cse=False)
+    def physics(state, nbrs):
+        new = model.step(state, _unpack(nbrs) if compact else nbrs, params, consts)
+        return new, (observe(new, params, consts) if observe is not None else ())
+
+    def body(carry: Carry, _):
+        state, obs = physics(carry.state, carry.nbrs)
+        nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(lax.stop_gradient(state.pos))
+        flags, part, cross = model.check(state, params, consts)
+        h = carry.health
+        first = (h.step < 0) & ((flags & fatal) != 0)
+        health = Health(h.flags | flags, jnp.where(first, carry.k, h.step), jnp.where(first, part, h.particle),
+                        jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
+        return Carry(state, _pack(nbrs) if compact else nbrs, health, carry.k + 1, carry.overflow), obs
+
+    return body
+
+
 def _overflowed(nbrs):
     return jnp.any(nbrs.did_buffer_overflow)
 
@@ -118,29 +146,30 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
                                                       memory_budget_gb)
         chunk = chunk or auto_chunk
     compact = checkpoint in ("step", "block", "nested") and _compact_ok(nbrs0)
-    body = _body(model, params, consts, observe, fatal, compact=compact)
+    if checkpoint not in CHECKPOINTS[1:]:
+        raise ValueError(f"checkpoint: unknown '{checkpoint}', allowed: {', '.join(CHECKPOINTS)}")
+    if checkpoint in ("step", "nested"):  # the list is updated after each step, outside the recomputed part
+        nbrs0 = nbrs0.update(lax.stop_gradient(state0.pos))
+        body = _remat_body(model, params, consts, observe, fatal, compact)
+    else:  # a plain forward measured 5 % faster with the update first (10 k particles, 2 000 steps)
+        body = _body(model, params, consts, observe, fatal, compact=compact)
     carry = Carry(state0, _pack(nbrs0) if compact else nbrs0, healthy(), jnp.zeros((), jnp.int32),
                   jnp.zeros((), bool))
     if checkpoint in ("block", "nested"):
         chunk = chunk or (8 if checkpoint == "block" else max(1, int(round(math.sqrt(n_steps)))))
-        inner = body if checkpoint == "block" else jax.checkpoint(body, prevent_cse=False)
         n_chunks, rest = divmod(n_steps, chunk)
 
         @jax.checkpoint
         def chunk_fn(c, _):
-            return lax.scan(inner, c, None, length=chunk)
+            return lax.scan(body, c, None, length=chunk)
 
         carry, obs = lax.scan(chunk_fn, carry, None, length=n_chunks)
         obs = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), obs)
         if rest:
-            carry, obs2 = lax.scan(inner, carry, None, length=rest)
+            carry, obs2 = lax.scan(body, carry, None, length=rest)
             obs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), obs, obs2)
-    elif checkpoint in ("none", "step"):
-        if checkpoint == "step":
-            body = jax.checkpoint(body, prevent_cse=False)
-        carry, obs = lax.scan(body, carry, None, length=n_steps)
     else:
-        raise ValueError(f"checkpoint: unknown '{checkpoint}', allowed: {', '.join(CHECKPOINTS)}")
+        carry, obs = lax.scan(body, carry, None, length=n_steps)
     return carry.state, obs, carry.health, _unpack(carry.nbrs) if compact else carry.nbrs
 
 

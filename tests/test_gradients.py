@@ -98,6 +98,37 @@ def test_checkpointed_equal_plain_and_truncation(problem):
         assert float(gt["auto"][k]) == pytest.approx(float(gt["none"][k]), rel=1e-9)
 
 
+def _conds_in_scans(jaxpr, inside=False):
+    """Number of ``cond`` equations inside ``scan`` bodies of a closed jaxpr (recursively)."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "cond" and inside:
+            n += 1
+        for sub in jax.core.jaxprs_in_params(eqn.params):
+            n += _conds_in_scans(sub, inside or eqn.primitive.name == "scan")
+    return n
+
+
+def test_per_step_checkpointing_does_not_recompute_the_neighbour_update(problem):
+    """With checkpoint="step" only the physics step is rematerialised: the neighbour update (a cond that
+    rebuilds the list, the step's only cond) is in the forward scan alone, not again in the backward scan;
+    rematerialising the whole step (as before) puts it in both."""
+    s, observe, nbrs, loss_of_obs, theta = problem
+    th = {"c0": theta["c0"], "alpha": theta["alpha"]}
+    loss = G.make_loss(s, 5, loss_of_obs, observe, nbrs=nbrs, checkpoint="step")
+    assert _conds_in_scans(jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr) == 1
+    import jaxsph.run as R
+
+    def whole_step_remat(model, params, consts, observe_, fatal, compact=False):  # the layout before
+        return jax.checkpoint(R._body(model, params, consts, observe_, fatal, compact=compact), prevent_cse=False)
+
+    remat_body, R._remat_body = R._remat_body, whole_step_remat
+    try:
+        assert _conds_in_scans(jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr) == 2
+    finally:
+        R._remat_body = remat_body
+
+
 def test_grad_of_vmap_equals_vmap_of_grad(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     n = 100  # the vmapped gradient is the costly compile; the identity does not depend on the horizon
