@@ -13,9 +13,9 @@ Two entry points share one step body:
 from __future__ import annotations
 
 import math
-from functools import partial
 import sys
 import time
+from functools import partial
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -73,6 +73,14 @@ def _unpack(nbrs):
     return dataclasses.replace(nbrs, idx=lax.optimization_barrier(nbrs.idx.astype(jnp.int32)))
 
 
+def merge_flags(h: Health, flags, part, cross, k, fatal) -> Health:
+    """``h`` with the flags of step ``k`` (``model.check``'s flags, first particle, wall crossings) merged in;
+    the first step with a fatal flag is kept with its particle.  Elementwise, so batched health works too."""
+    first = (h.step < 0) & ((flags & fatal) != 0)
+    return Health(h.flags | flags, jnp.where(first, k, h.step), jnp.where(first, part, h.particle),
+                  jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
+
+
 def _body(model, params, consts, observe, fatal, k_end=None, compact=False):
     """One step: neighbour update, physics step, flags, observables.  ``compact``: the carried neighbour ids are
     int16 (reverse mode stores one carry per step or block: the ids are most of it)."""
@@ -81,11 +89,7 @@ def _body(model, params, consts, observe, fatal, k_end=None, compact=False):
         nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(
             lax.stop_gradient(carry.state.pos))
         state = model.step(carry.state, nbrs, params, consts)
-        flags, part, cross = model.check(state, params, consts)
-        h = carry.health
-        first = (h.step < 0) & ((flags & fatal) != 0)
-        health = Health(h.flags | flags, jnp.where(first, carry.k, h.step), jnp.where(first, part, h.particle),
-                        jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
+        health = merge_flags(carry.health, *model.check(state, params, consts), carry.k, fatal)
         return Carry(state, _pack(nbrs) if compact else nbrs, health, carry.k + 1, carry.overflow)
 
     def body(carry: Carry, _):
@@ -114,11 +118,7 @@ def _remat_body(model, params, consts, observe, fatal, compact=False):
     def body(carry: Carry, _):
         state, obs = physics(carry.state, carry.nbrs)
         nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(lax.stop_gradient(state.pos))
-        flags, part, cross = model.check(state, params, consts)
-        h = carry.health
-        first = (h.step < 0) & ((flags & fatal) != 0)
-        health = Health(h.flags | flags, jnp.where(first, carry.k, h.step), jnp.where(first, part, h.particle),
-                        jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
+        health = merge_flags(carry.health, *model.check(state, params, consts), carry.k, fatal)
         return Carry(state, _pack(nbrs) if compact else nbrs, health, carry.k + 1, carry.overflow), obs
 
     return body
@@ -136,11 +136,12 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
     Pure and differentiable; the caller checks ``nbrs.did_buffer_overflow`` (``simulate_fixed`` does).
     ``checkpoint`` (reverse-mode memory): "none" stores every step's residuals; "step" rematerialises each
     step's physics and observables (stores one carry per step; the neighbour update and the flags run once,
-    after the step, and the returned list is the final state's); "block" rematerialises blocks of ``chunk`` steps (one carry per block and
-    one block's residuals: one recomputation, like "step", with memory ~ 2 sqrt(n carry residual)); "nested"
-    rematerialises chunks of ~sqrt(n) steps and each step inside (two recomputations, least memory); "auto"
-    picks the fastest that fits ``memory_budget_gb`` (``choose_checkpoint``).  The checkpointed options carry
-    the neighbour ids as int16 (N < 32767): they are most of a stored carry.
+    after the step, and the returned list is the final state's); "block" rematerialises blocks of ``chunk``
+    steps (one carry per block and one block's residuals: one recomputation, like "step", with memory
+    ~ 2 sqrt(n carry residual)); "nested" rematerialises chunks of ~sqrt(n) steps and each step inside (two
+    recomputations, least memory); "auto" picks the fastest that fits ``memory_budget_gb``
+    (``choose_checkpoint``).  The checkpointed options carry the neighbour ids as int16 (N < 32767): they are
+    most of a stored carry.
     """
     if checkpoint == "auto":  # under vmap the estimate is per member: pass memory_budget_gb = budget / batch
         checkpoint, auto_chunk, _ = choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe,

@@ -236,7 +236,7 @@ def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: 
     called through ``jax.debug.callback`` every ``progress_every`` steps (the step counter is not batched, so
     this is a real branch, not a per-step select).
     Returns (final states, observables (B, n_steps), health (B,), nbrs)."""
-    from jaxsph.run import Health, healthy
+    from jaxsph.run import healthy, merge_flags
     thr = (model.spec.skin / 2.0) ** 2
     v_step = jax.vmap(model.step, in_axes=(0, 0, 0, None))
     v_check = jax.vmap(model.check, in_axes=(0, 0, None))
@@ -251,10 +251,7 @@ def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: 
         need = jnp.any(jax.lax.stop_gradient(d2) > thr)
         nbrs = jax.lax.cond(need, lambda n: v_update(state.pos, n), lambda n: n, nbrs)
         state = v_step(state, nbrs, params_b, consts)
-        flags, part, cross = v_check(state, params_b, consts)
-        first = (h.step < 0) & ((flags & fatal) != 0)
-        h = Health(h.flags | flags, jnp.where(first, k, h.step), jnp.where(first, part, h.particle),
-                   jnp.where(first, flags & fatal, h.first_flags), jnp.maximum(h.crossings, cross))
+        h = merge_flags(h, *v_check(state, params_b, consts), k, fatal)
         if on_progress is not None:
             jax.lax.cond((k + 1) % progress_every == 0, lambda: jax.debug.callback(on_progress, k + 1),
                          lambda: None)
