@@ -237,7 +237,7 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
 GRADIENT_MODES = ("auto", "reverse", "forward")
 # "auto" takes forward mode up to this many parameters.  Measured (10 k particles x 2 000 steps, README's gradient
 # table): each tangent costs about 2 forward runs, so two tangents (5.6x the forward) already lose to reverse mode
-# with per-step checkpointing (4.2-4.6x); one tangent (2.8-2.9x) wins.
+# with per-step checkpointing (4.1-4.6x); one tangent (2.8-2.9x) wins.
 FORWARD_MAX_PARAMS = 1
 
 

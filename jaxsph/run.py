@@ -116,6 +116,7 @@ def _remat_body(model, params, consts, observe, fatal, compact=False):
         return new, (observe(new, params, consts) if observe is not None else ())
 
     def body(carry: Carry, _):
+        # physics gets the packed ids (the residual it keeps per step stays int16) and unpacks its own copy
         state, obs = physics(carry.state, carry.nbrs)
         nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(lax.stop_gradient(state.pos))
         health = merge_flags(carry.health, *model.check(state, params, consts), carry.k, fatal)
@@ -136,7 +137,7 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
     Pure and differentiable; the caller checks ``nbrs.did_buffer_overflow`` (``simulate_fixed`` does).
     ``checkpoint`` (reverse-mode memory): "none" stores every step's residuals; "step" rematerialises each
     step's physics and observables (stores one carry per step; the neighbour update and the flags run once,
-    after the step, and the returned list is the final state's); "block" rematerialises blocks of ``chunk``
+    after the step, so the returned list and its overflow flag are the final state's); "block" rematerialises blocks of ``chunk``
     steps (one carry per block and one block's residuals: one recomputation, like "step", with memory
     ~ 2 sqrt(n carry residual)); "nested" rematerialises chunks of ~sqrt(n) steps and each step inside (two
     recomputations, least memory); "auto" picks the fastest that fits ``memory_budget_gb``
