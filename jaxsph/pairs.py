@@ -4,7 +4,8 @@ Scalar pair physics (``sph/*_pair`` functions) is written once for one pair in t
 minimum image in periodic boxes), r = |dr| and the fields of i and j; evaluated on the (N, K) arrays of a Dense
 neighbour list (``neighbor_pairs``, ``gather_j``), numpy broadcasting does the lifting, and ``neighbor_sum``
 sums over each particle's neighbours, masking the padding.  Distances are made safe: padded slots and coincident
-particles get r = 1 and a zero mask, so neither the value nor its gradient can become NaN.
+particles get r = 1 and a zero mask, so neither the value nor its gradient can become NaN.  Every gathered
+field is computed into memory first (``materialize``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 
 class Pairs(NamedTuple):
@@ -27,7 +29,7 @@ def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array, rows:
     ``rows`` (a static slice: a contiguous block of particles, e.g. the fluid ones; default all)."""
     n = pos.shape[0]
     idx = idx[rows]
-    pos_j = pos[jnp.minimum(idx, n - 1)]
+    pos_j = _take(pos, idx)
     dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos[rows], pos_j).astype(pos.dtype)  # box may be f64
     r2 = jnp.sum(dr * dr, axis=-1)
     mask = (idx < n) & (r2 > 0.0)
@@ -35,11 +37,24 @@ def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array, rows:
     return Pairs(idx, mask, jnp.where(mask[..., None], dr, 0.0), r)
 
 
+def materialize(x):
+    """``x``, computed into memory before it is used.  XLA on CPU fuses an elementwise producer into the operand
+    of a gather and evaluates it once per gathered element: a Tait pressure, gathered for 45 neighbour slots,
+    raised rho to the power gamma 45 times per particle.  An optimisation barrier does not prevent this on CPU
+    (it is removed before fusion); a conditional is not fused through.  Its predicate is data-dependent so it
+    is not folded; both branches return ``x`` (the second only for a NaN first element, bit for bit the same)."""
+    return lax.cond(jnp.isnan(x.ravel()[0]), lambda a: a + 0.0, lambda a: a, x)
+
+
+def _take(x, j):
+    if jnp.issubdtype(x.dtype, jnp.inexact) and x.size:
+        x = materialize(x)
+    return x[jnp.minimum(j, x.shape[0] - 1)]
+
+
 def gather_j(tree, pairs: Pairs):
     """Per-particle fields of each neighbour j, shape (N, K, ...)."""
-    def take(x):
-        return x[jnp.minimum(pairs.j, x.shape[0] - 1)]
-    return jax.tree_util.tree_map(take, tree)
+    return jax.tree_util.tree_map(lambda x: _take(x, pairs.j), tree)
 
 
 def neighbor_sum(values, mask):

@@ -98,25 +98,29 @@ def test_checkpointed_equal_plain_and_truncation(problem):
         assert float(gt["auto"][k]) == pytest.approx(float(gt["none"][k]), rel=1e-9)
 
 
-def _conds_in_scans(jaxpr, inside=False):
-    """Number of ``cond`` equations inside ``scan`` bodies of a closed jaxpr (recursively)."""
+def _count_in_scans(jaxpr, primitive, reverse=None, inside=False):
+    """Number of ``primitive`` equations inside ``scan`` bodies of a jaxpr (recursively); ``reverse=True``:
+    only inside reversed scans (the backward pass of a scan is one)."""
     n = 0
     for eqn in jaxpr.eqns:
-        if eqn.primitive.name == "cond" and inside:
+        if eqn.primitive.name == primitive and inside:
             n += 1
+        here = eqn.primitive.name == "scan" and (reverse is None or eqn.params["reverse"] == reverse)
         for sub in jax.core.jaxprs_in_params(eqn.params):
-            n += _conds_in_scans(sub, inside or eqn.primitive.name == "scan")
+            n += _count_in_scans(sub, primitive, reverse, inside or here)
     return n
 
 
 def test_per_step_checkpointing_does_not_recompute_the_neighbour_update(problem):
-    """With checkpoint="step" only the physics step is rematerialised: the neighbour update (a cond that
-    rebuilds the list, the step's only cond) is in the forward scan alone, not again in the backward scan;
-    rematerialising the whole step (as before) puts it in both."""
+    """With checkpoint="step" only the physics step is rematerialised: the neighbour update (a cond whose
+    rebuild branch sorts the particles into cells) is in the forward scan alone, not in the backward scan;
+    rematerialising the whole step (the layout before) puts it in both."""
     s, observe, nbrs, loss_of_obs, theta = problem
     th = {"c0": theta["c0"], "alpha": theta["alpha"]}
     loss = G.make_loss(s, 5, loss_of_obs, observe, nbrs=nbrs, checkpoint="step")
-    assert _conds_in_scans(jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr) == 1
+    jaxpr = jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr
+    assert _count_in_scans(jaxpr, "sort", reverse=False) >= 1
+    assert _count_in_scans(jaxpr, "sort", reverse=True) == 0
     import jaxsph.run as R
 
     def whole_step_remat(model, params, consts, observe_, fatal, compact=False):  # the layout before
@@ -124,7 +128,8 @@ def test_per_step_checkpointing_does_not_recompute_the_neighbour_update(problem)
 
     remat_body, R._remat_body = R._remat_body, whole_step_remat
     try:
-        assert _conds_in_scans(jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr) == 2
+        jaxpr = jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr
+        assert _count_in_scans(jaxpr, "sort", reverse=True) >= 1
     finally:
         R._remat_body = remat_body
 
