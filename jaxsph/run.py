@@ -12,6 +12,8 @@ Two entry points share one step body:
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 import sys
 import time
@@ -108,11 +110,16 @@ def _remat_body(model, params, consts, observe, fatal, compact=False):
     ``jax.checkpoint``, then flags and the neighbour update for the new positions (the carried list is the
     one of the carried state).  The update (a jax-md rebuild costs ~10 ms at 10 k particles; the dam break
     rebuilds ~110 times in 2 000 steps) and the flags take no part in the derivative and so are not recomputed
-    in the backward pass, as they are when the whole step is rematerialised."""
+    in the backward pass, as they are when the whole step is rematerialised.  The step is the model's
+    ``step_vjp`` where it has one (SPH: the hand-written derivative of ``sph/adjoint.py``), outside
+    ``forward_mode``."""
+
+    step = None if _FORWARD_MODE.get() else getattr(model, "step_vjp", None)
+    step = step or model.step
 
     @partial(jax.checkpoint, prevent_cse=False)
     def physics(state, nbrs):
-        new = model.step(state, _unpack(nbrs) if compact else nbrs, params, consts)
+        new = step(state, _unpack(nbrs) if compact else nbrs, params, consts)
         return new, (observe(new, params, consts) if observe is not None else ())
 
     def body(carry: Carry, _):
@@ -123,6 +130,26 @@ def _remat_body(model, params, consts, observe, fatal, compact=False):
         return Carry(state, _pack(nbrs) if compact else nbrs, health, carry.k + 1, carry.overflow), obs
 
     return body
+
+
+_FORWARD_MODE = contextvars.ContextVar("jaxsph_forward_mode", default=False)
+
+
+@contextlib.contextmanager
+def forward_mode():
+    """Within this context, rollouts are traced for forward-mode differentiation (``jax.jvp``): "auto" resolves
+    to "none" (forward mode stores nothing per step) and "step"/"nested" use the plain step, whose jvp exists
+    (the hand-written reverse-mode derivative is a ``jax.custom_vjp``, which jvp cannot go through).
+    ``gradients.value_and_grad`` enters it for forward mode."""
+    token = _FORWARD_MODE.set(True)
+    try:
+        yield
+    finally:
+        _FORWARD_MODE.reset(token)
+
+
+def in_forward_mode() -> bool:
+    return _FORWARD_MODE.get()
 
 
 def _overflowed(nbrs):
@@ -144,6 +171,8 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
     (``choose_checkpoint``).  The checkpointed options carry the neighbour ids as int16 (N < 32767): they are
     most of a stored carry.
     """
+    if checkpoint == "auto" and _FORWARD_MODE.get():
+        checkpoint = "none"
     if checkpoint == "auto":  # under vmap the estimate is per member: pass memory_budget_gb = budget / batch
         checkpoint, auto_chunk, _ = choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe,
                                                       memory_budget_gb)

@@ -18,7 +18,7 @@ from jaxsph.flags import Flag, combine
 from jaxsph.kernels import get_kernel
 from jaxsph.neighbors import NeighborSpec, displacement_fn
 from jaxsph.pairs import gather_j, neighbor_pairs, neighbor_sum
-from jaxsph.sph import density, momentum, viscosity, walls, xsph
+from jaxsph.sph import adjoint, density, momentum, viscosity, walls, xsph
 from jaxsph.sph.physics import Physics
 from jaxsph.sph.state import Consts, State
 
@@ -37,6 +37,7 @@ class Model(NamedTuple):
     rates: Callable
     check: Callable
     kind: str = "sph"
+    step_vjp: Optional[Callable] = None  # ``step`` with the hand-written reverse-mode derivative (sph/adjoint.py)
 
 
 def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable] = None,
@@ -203,4 +204,4 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         crossings = jnp.sum(bad.get(Flag.WALL_CROSSING, jnp.zeros((), bool)), dtype=jnp.int32)
         return flags, first, crossings
 
-    return Model(ph, spec, step, rates, check)
+    return Model(ph, spec, step, rates, check, step_vjp=adjoint.make_step_vjp(ph, spec, n_fluid, step))

@@ -1,0 +1,328 @@
+"""Hand-written reverse-mode derivative (VJP) of the SPH step, used by the rematerialising gradient options.
+
+``make_step_vjp(physics, spec, n_fluid, step)`` returns ``step`` with a ``jax.custom_vjp`` whose backward pass
+is derived by hand (``None`` for the terms it does not cover).  Covered: continuity density, linear or Tait
+EOS, artificial viscosity or none, delta-SPH diffusion, dummy walls without no-slip (or no walls), gravity and
+body force, any kernel, fluid particles ordered first.  Not covered (AD is used): summation density, XSPH,
+laminar viscosity, repulsive walls, no-slip walls.
+
+Why: jax's transposed program of the step materialises ~100 (N, K) intermediates and turns each of its 8
+neighbour gathers into a scatter-add; on a 2-core CPU its backward pass took ~5x the forward step.  Here the
+list's symmetry (j is a neighbour of i iff i is one of j) makes every pair sum *row-local*: for a pair force
+c_ij grad W_ij with symmetric c, the cotangent of particle k collects (A_k - A_j) from its own row (A: the
+cotangent of the acceleration), so the backward pass only gathers and never scatters.  Rows are processed in
+blocks (``lax.map``) so a block's intermediates stay in cache.
+
+Notation (per pair k-j of row k): dr = x_k - x_j, r = |dr|, F = W'(r)/r (so grad_k W = F dr),
+F'_r = F'(r)/r, eta2 = 0.01 h^2; the identity d(F dr . a)/d dr = F a + F'_r (a . dr) dr is used throughout.
+Checked against jax AD in float64 (tests/test_sph_adjoint.py) for the state and every parameter.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxsph import eos
+from jaxsph.kernels import get_kernel
+from jaxsph.neighbors import NeighborSpec, displacement_fn
+from jaxsph.pairs import materialize, pair_geometry
+from jaxsph.params import SPHParams
+
+ROW_BLOCKS = 4  # blocks of fluid rows per pass (200-step dam break, 10 k particles: 4 fastest of 1/2/4/8)
+
+
+def supported(ph) -> bool:
+    return (ph.density == "continuity" and ph.viscosity in (None, "artificial") and not ph.xsph
+            and ph.wall in (None, "dummy") and not ph.no_slip)
+
+
+def _rowwise(fn, start: int, stop: int, nblk: int):
+    """``fn(rows)`` over the rows [start, stop) in ``nblk`` equal blocks (``lax.map``) and a remainder block;
+    ``rows(a)`` slices a per-particle array to the block.  Outputs are concatenated over the rows."""
+    n = stop - start
+    if n <= 0:
+        return None
+    nblk = max(1, min(nblk, n))
+    size = n // nblk
+    outs = []
+    if size > 0:
+        def one(b):
+            s = start + b * size
+            return fn(lambda a: lax.dynamic_slice_in_dim(a, s, size, 0))
+        o = fn(lambda a: a[start:start + size]) if nblk == 1 else lax.map(one, jnp.arange(nblk))
+        if nblk > 1:
+            o = jax.tree_util.tree_map(lambda x: x.reshape((nblk * size,) + x.shape[2:]), o)
+        outs.append(o)
+    if start + nblk * size < stop:
+        outs.append(fn(lambda a: a[start + nblk * size:stop]))
+    return outs[0] if len(outs) == 1 else jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *outs)
+
+
+def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable) -> Optional[Callable]:
+    """``step`` with the hand-written VJP, or None where ``ph`` has terms it does not cover."""
+    if n_fluid is None or not supported(ph):
+        return None
+    kern = get_kernel(ph.kernel)
+    h, dim, dp = ph.h, ph.dim, ph.dp
+    disp = displacement_fn(spec)
+    nf = int(n_fluid)
+    walls = ph.wall == "dummy"
+    eta2 = 0.01 * h * h
+
+    def F_of(r):
+        return kern.dw(r, h, dim) / r
+
+    def Fp_of(r):  # F'(r) / r, elementwise
+        return jax.vmap(jax.grad(F_of))(r.ravel()).reshape(r.shape) / r
+
+    def geometry(pos, rows, idx):
+        pr = pair_geometry(disp, pos, rows(pos), rows(idx))
+        return pr, F_of(pr.r)
+
+    @jax.custom_vjp
+    def core(state, idx, p, consts):
+        return step(state, _Idx(idx), p, consts)
+
+    def fwd(state, idx, p, consts):
+        return core(state, idx, p, consts), (state, idx, p, consts)
+
+    def bwd(res, ct):
+        state, idx, p, consts = res
+        pos, vel, rho = state.pos, state.vel, state.rho
+        n = pos.shape[0]
+        dt = p.dt
+        m = p.rho0 * dp**dim
+        Xb, Vb, Rb = ct.pos, ct.vel, ct.rho
+        P0 = eos.pressure(ph.eos, rho, p)
+
+        # ---- forward quantities: wall extrapolation, accelerations, new velocities
+        if walls:
+            def wall_sums(rows):
+                pr, _ = geometry(pos, rows, idx)
+                fj = pr.mask & (pr.j < nf)
+                jc = jnp.minimum(pr.j, n - 1)
+                w = jnp.where(fj, kern.w(pr.r, h, dim), 0.0)
+                return (w.sum(1), (w * P0[jc]).sum(1), (w * rho[jc] * pr.dr[..., -1]).sum(1))
+            sw, spw, sry = _rowwise(wall_sums, nf, n, 1)
+            has = sw > 1e-12
+            swh = jnp.where(has, sw, 1.0)
+            pw = jnp.where(has, (spw - p.g * sry) / swh, p.p_atm)
+            rho_w, rho_w_vjp = jax.vjp(lambda a, q: eos.density(ph.eos, a, q), pw, p)
+            prs = jnp.concatenate([P0[:nf], pw])
+            rhof = jnp.concatenate([rho[:nf], rho_w])
+        else:
+            prs, rhof = P0, rho
+        prs, rhof, velm = materialize(prs), materialize(rhof), materialize(vel)
+
+        def visc_q(r, ri, rj, vr, mask):
+            """(vr < 0) m c0 h / ((r^2 + eta2) rho_bar): the viscous term is alpha q vr grad W."""
+            q = m * p.c0 * h / ((r * r + eta2) * 0.5 * (ri + rj))
+            return jnp.where(mask & (vr < 0.0), q, 0.0)
+
+        def forces(rows):
+            pr, F = geometry(pos, rows, idx)
+            jc = jnp.minimum(pr.j, n - 1)
+            ri, pi, vi = rows(rhof)[:, None], rows(prs)[:, None], rows(velm)[:, None]
+            rj, pj, vj = rhof[jc], prs[jc], velm[jc]
+            c = -m * (pi / ri**2 + pj / rj**2)
+            if ph.viscosity == "artificial":
+                vr = ((vi - vj) * pr.dr).sum(-1)
+                c = c + p.alpha * visc_q(pr.r, ri, rj, vr, pr.mask) * vr
+            return jnp.sum(jnp.where(pr.mask, c * F, 0.0)[..., None] * pr.dr, 1)
+        acc = _rowwise(forces, 0, nf, ROW_BLOCKS)
+        if ph.gravity:
+            acc = acc.at[:, -1].add(-p.g)
+        if ph.body:
+            acc = acc.at[:, 0].add(p.body)
+        velp = materialize(jnp.concatenate([vel[:nf] + dt * acc, vel[nf:]]))
+
+        # ---- continuity and diffusion (drho = sum m (v'_k - v'_j) . grad W + diffusion), rho' = rho + dt drho
+        D = materialize(jnp.concatenate([dt * Rb[:nf], jnp.zeros((n - nf,), Rb.dtype)]))
+        dH = -p.rho0 * p.g / p.c0**2  # d H / d dy, H_kj = -rho0 g dy / c0^2
+
+        def density_adjoint(fluid_rows):
+            def fn(rows):
+                pr, F = geometry(pos, rows, idx)
+                jc = jnp.minimum(pr.j, n - 1)
+                Fp = Fp_of(pr.r)
+                dr, r2, mask = pr.dr, pr.r * pr.r, pr.mask
+                Dk, Dj = rows(D)[:, None], D[jc]
+                Ds = jnp.where(mask, Dk + Dj, 0.0)
+                u = rows(velp)[:, None] - velp[jc]
+                udr = (u * dr).sum(-1)
+                vt = m * jnp.sum((Ds * F)[..., None] * dr, 1)
+                xt = m * (Ds[..., None] * (F[..., None] * u + (Fp * udr)[..., None] * dr)).sum(1)
+                zero = jnp.zeros_like(vt[:, 0])
+                cont = m * jnp.sum(jnp.where(mask, F * udr, 0.0), 1)
+                out = dict(v=vt, x=xt, rho=zero, drho=cont, rho0=Dk[:, 0] * cont / p.rho0, c0=zero, delta=zero,
+                           g=zero)
+                if ph.density_diffusion and fluid_rows:
+                    fm = mask & (pr.j < nf)
+                    ri, rj = rows(rhof)[:, None], rhof[jc]
+                    Phi = F * r2 / (r2 + eta2)
+                    Phip = Fp * r2 / (r2 + eta2) + F * 2.0 * eta2 / (r2 + eta2) ** 2  # Phi'(r) / r
+                    H = dH * dr[..., -1]
+                    base = h * p.c0 * m * 2.0 * Phi
+                    Dkm, Djm = jnp.where(fm, Dk, 0.0), jnp.where(fm, Dj, 0.0)
+                    kap = p.delta * h * p.c0 * m * 2.0
+                    out["rho"] = jnp.sum(Dkm * kap * Phi / rj
+                                         + Djm * kap * (-Phi / ri - (rj - ri + H) * Phi / ri**2), 1)
+                    t = (Dkm * kap / rj)[..., None] * ((ri - rj - H) * Phip)[..., None] * dr \
+                        + (Djm * kap / ri)[..., None] * ((rj - ri + H) * Phip)[..., None] * dr
+                    t = t.at[..., -1].add(-(Dkm * kap / rj - Djm * kap / ri) * Phi * dH)
+                    out["x"] = out["x"] + t.sum(1)
+                    psi1 = jnp.where(fm, base / rj * (ri - rj - H), 0.0)  # diffusion term / delta
+                    out["drho"] = out["drho"] + p.delta * psi1.sum(1)
+                    out["delta"] = jnp.sum(Dkm * psi1, 1)
+                    dpsi_dH = jnp.where(fm, -p.delta * base / rj, 0.0)
+                    out["c0"] = jnp.sum(Dkm * (p.delta * psi1 / p.c0 + dpsi_dH * (-2.0 * H / p.c0)), 1)
+                    out["rho0"] = out["rho0"] + jnp.sum(Dkm * (p.delta * psi1 / p.rho0 + dpsi_dH * H / p.rho0), 1)
+                    out["g"] = jnp.sum(Dkm * dpsi_dH * (-p.rho0 * dr[..., -1] / p.c0**2), 1)
+                return out
+            return fn
+        dF = _rowwise(density_adjoint(True), 0, nf, ROW_BLOCKS)
+        dW = _rowwise(density_adjoint(False), nf, n, 1) if n > nf else None
+        cat = (lambda a, b: jnp.concatenate([a, b])) if dW is not None else (lambda a, b: a)
+        Vt = cat(Vb[:nf] + dt * Xb[:nf] + dF["v"], Vb[nf:] + dW["v"] if dW is not None else None)
+        drho = dF["drho"]
+
+        # ---- momentum: cotangent A of the fluid accelerations (walls: 0)
+        A = materialize(jnp.concatenate([dt * Vt[:nf], jnp.zeros((n - nf, dim), Vt.dtype)]))
+
+        def momentum_adjoint(fluid_rows):
+            def fn(rows):
+                pr, F = geometry(pos, rows, idx)
+                jc = jnp.minimum(pr.j, n - 1)
+                Fp = Fp_of(pr.r)
+                dr, mask = pr.dr, pr.mask
+                ri, pi, vi = rows(rhof)[:, None], rows(prs)[:, None], rows(velm)[:, None]
+                rj, pj, vj = rhof[jc], prs[jc], velm[jc]
+                dA = rows(A)[:, None] - A[jc]
+                s = jnp.where(mask, F * (dA * dr).sum(-1), 0.0)  # (A_k - A_j) . grad W
+                dAdr = (dA * dr).sum(-1)
+                c = jnp.where(mask, -m * (pi / ri**2 + pj / rj**2), 0.0)
+                out = dict(p=jnp.sum(-m / ri**2 * s, 1), rho=jnp.sum(2.0 * m * pi / ri**3 * s, 1))
+                geo = F[..., None] * dA + (Fp * dAdr)[..., None] * dr
+                xt = c[..., None] * geo
+                vt = jnp.zeros_like(rows(vel))
+                sk = jnp.where(mask, F * (rows(A)[:, None] * dr).sum(-1), 0.0)  # A_k . grad W (pairs of row k)
+                zero = jnp.zeros_like(out["p"])
+                out.update(rho0=jnp.sum(c * sk, 1) / p.rho0, alpha=zero, c0=zero)
+                if ph.viscosity == "artificial":
+                    vr = ((vi - vj) * dr).sum(-1)
+                    q = visc_q(pr.r, ri, rj, vr, mask)
+                    r2 = pr.r * pr.r
+                    aq = p.alpha * q
+                    xt = xt + aq[..., None] * ((s[..., None]) * (vi - vj) + vr[..., None] * geo
+                                               - (vr * s * 2.0 / (r2 + eta2))[..., None] * dr)
+                    vt = jnp.sum((aq * s)[..., None] * dr, 1)
+                    out["rho"] = out["rho"] + jnp.sum(-aq * vr * s / (ri + rj), 1)
+                    per = q * vr * sk  # d(acc . A)/d alpha, pair by pair
+                    out["alpha"] = per.sum(1)
+                    out["c0"] = p.alpha * per.sum(1) / p.c0
+                    out["rho0"] = out["rho0"] + p.alpha * per.sum(1) / p.rho0
+                out.update(x=xt.sum(1), v=vt)
+                if walls and fluid_rows:  # wall extrapolation sums, read from the walls' side
+                    wj = mask & (pr.j >= nf)
+                    w = jnp.where(wj, kern.w(pr.r, h, dim), 0.0)
+                    dw = jnp.where(wj, kern.dw(pr.r, h, dim) / pr.r, 0.0)
+                    S = Sbar[jc]  # (.., 3): sw, spw, sry cotangents of the wall j
+                    dy_wf = -dr[..., -1]
+                    wbar = S[..., 0] + S[..., 1] * pi + S[..., 2] * ri * dy_wf
+                    out["p"] = out["p"] + jnp.sum(S[..., 1] * w, 1)
+                    out["rho_state"] = jnp.sum(S[..., 2] * w * dy_wf, 1)
+                    xw = (wbar * dw)[..., None] * dr
+                    out["x"] = (out["x"] + xw.sum(1)).at[:, -1].add(-jnp.sum(S[..., 2] * rows(rho)[:, None] * w, 1))
+                return out
+            return fn
+
+        pbar_w = rbar_w = None
+        params_bar = {}
+        if walls and n > nf:
+            mW = _rowwise(momentum_adjoint(False), nf, n, 1)
+            pbar_w, rbar_w = mW["p"], mW["rho"]
+            # rho_w = EOS^-1(pw): cotangents of pw and of the parameters
+            pw_from_rho, p_from_rho = rho_w_vjp(rbar_w)
+            pwbar = pbar_w + pw_from_rho
+            sbar_pw = jnp.where(has, pwbar / swh, 0.0)
+            sbar_ry = jnp.where(has, -p.g * pwbar / swh, 0.0)
+            sbar_w = jnp.where(has, -pw * pwbar / swh, 0.0)
+            params_bar["g_wall"] = -jnp.sum(jnp.where(has, pwbar * sry / swh, 0.0))
+            params_bar["p_atm_wall"] = jnp.sum(jnp.where(has, 0.0, pwbar))
+            params_bar["eos_w"] = p_from_rho
+            Sbar = materialize(jnp.concatenate([jnp.zeros((nf, 3), pos.dtype),
+                                                jnp.stack([sbar_w, sbar_pw, sbar_ry], -1)]))
+
+            def wall_rows_x(rows):  # positions of the walls in their extrapolation sums
+                pr, _ = geometry(pos, rows, idx)
+                jc = jnp.minimum(pr.j, n - 1)
+                fj = pr.mask & (pr.j < nf)
+                w = jnp.where(fj, kern.w(pr.r, h, dim), 0.0)
+                dw = jnp.where(fj, kern.dw(pr.r, h, dim) / pr.r, 0.0)
+                S = rows(Sbar)[:, None]
+                wbar = S[..., 0] + S[..., 1] * P0[jc] + S[..., 2] * rho[jc] * pr.dr[..., -1]
+                x = jnp.sum((wbar * dw)[..., None] * pr.dr, 1)
+                return x.at[:, -1].add(jnp.sum(S[..., 2] * rho[jc] * w, 1))
+            xw_walls = _rowwise(wall_rows_x, nf, n, 1)
+        mF = _rowwise(momentum_adjoint(True), 0, nf, ROW_BLOCKS)
+
+        # ---- assemble the state cotangent
+        pbar_f = mF["p"]
+        rbar_f = Rb[:nf] + dF["rho"] + mF["rho"] + mF.get("rho_state", 0.0)
+        _, eos_vjp = jax.vjp(lambda a, q: eos.pressure(ph.eos, a, q), rho[:nf], p)
+        rho_from_p, p_eos = eos_vjp(pbar_f)
+        xbar_f = Xb[:nf] + dF["x"] + mF["x"]
+        vbar_f = Vt[:nf] + mF["v"]
+        rbar_f = rbar_f + rho_from_p
+        if n > nf:
+            xbar_w = Xb[nf:] + dW["x"] + (mW["x"] + xw_walls if walls else 0.0)
+            vbar_w = Vt[nf:] + (mW["v"] if walls else 0.0)
+            xbar = jnp.concatenate([xbar_f, xbar_w])
+            vbar = jnp.concatenate([vbar_f, vbar_w])
+            rbar = jnp.concatenate([rbar_f, Rb[nf:]])
+        else:
+            xbar, vbar, rbar = xbar_f, vbar_f, rbar_f
+
+        # ---- parameters
+        zero = jnp.zeros((), pos.dtype)
+        pb = dict(c0=zero, rho0=zero, gamma=zero, alpha=zero, eps_xsph=zero, delta=zero, nu=zero, p_atm=zero,
+                  g=zero, body=zero, wall_coef=zero, dt=zero)
+        pb["rho0"] = pb["rho0"] + jnp.sum(mF["rho0"]) + jnp.sum(dF["rho0"])
+        pb["alpha"] = jnp.sum(mF["alpha"])
+        pb["c0"] = jnp.sum(mF["c0"]) + jnp.sum(dF["c0"])
+        pb["delta"] = jnp.sum(dF["delta"])
+        pb["g"] = jnp.sum(dF["g"])
+        if ph.gravity:
+            pb["g"] = pb["g"] - jnp.sum(A[:nf, -1])
+        if ph.body:
+            pb["body"] = jnp.sum(A[:nf, 0])
+        pb["dt"] = (jnp.sum(Xb[:nf] * velp[:nf]) + jnp.sum(Vt[:nf] * acc) + jnp.sum(Rb[:nf] * drho))
+        if walls and n > nf:
+            pb["g"] = pb["g"] + params_bar["g_wall"]
+            pb["p_atm"] = pb["p_atm"] + params_bar["p_atm_wall"]
+        pbar = SPHParams(**pb)
+        pbar = jax.tree_util.tree_map(lambda a, b: a + b, pbar, p_eos)
+        if walls and n > nf:
+            pbar = jax.tree_util.tree_map(lambda a, b: a + b, pbar, params_bar["eos_w"])
+        pbar = jax.tree_util.tree_map(lambda b, a: jnp.asarray(b, jnp.asarray(a).dtype).reshape(jnp.shape(a)),
+                                      pbar, p)
+        sbar = state._replace(pos=xbar.astype(pos.dtype), vel=vbar.astype(vel.dtype), rho=rbar.astype(rho.dtype))
+        cbar = jax.tree_util.tree_map(jnp.zeros_like, consts)
+        return sbar, None, pbar, cbar
+
+    core.defvjp(fwd, bwd)
+
+    def step_vjp(state, nbrs, p, consts):
+        return core(state, nbrs.idx, p, consts)
+
+    return step_vjp
+
+
+class _Idx:
+    """A stand-in neighbour list: the step reads ``.idx`` only."""
+    def __init__(self, idx):
+        self.idx = idx
