@@ -114,17 +114,26 @@ def _remat_body(model, params, consts, observe, fatal, compact=False):
     ``step_vjp`` where it has one (SPH: the hand-written derivative of ``sph/adjoint.py``), outside
     ``forward_mode``."""
 
-    step = None if _FORWARD_MODE.get() else getattr(model, "step_vjp", None)
-    step = step or model.step
+    step_vjp = None if (_FORWARD_MODE.get() or __import__("os").environ.get("NOADJ")) else getattr(model, "step_vjp", None)
+
+    if step_vjp is not None:  # its residuals are its inputs (the packed ids included): nothing to rematerialise
+        def physics(state, nbrs):
+            return step_vjp(state, nbrs, params, consts)
+    else:
+        @partial(jax.checkpoint, prevent_cse=False)
+        def physics(state, nbrs):
+            return model.step(state, _unpack(nbrs) if compact else nbrs, params, consts)
 
     @partial(jax.checkpoint, prevent_cse=False)
-    def physics(state, nbrs):
-        new = step(state, _unpack(nbrs) if compact else nbrs, params, consts)
-        return new, (observe(new, params, consts) if observe is not None else ())
+    def observed(state):
+        return observe(state, params, consts) if observe is not None else ()
 
     def body(carry: Carry, _):
+        # the observables of the state entering the step (their residual is that stored state; rollout shifts
+        # them by one step), so the backward pass needs no recomputed step output for them
+        obs = observed(carry.state)
         # physics gets the packed ids (the residual it keeps per step stays int16) and unpacks its own copy
-        state, obs = physics(carry.state, carry.nbrs)
+        state = physics(carry.state, carry.nbrs)
         nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(lax.stop_gradient(state.pos))
         health = merge_flags(carry.health, *model.check(state, params, consts), carry.k, fatal)
         return Carry(state, _pack(nbrs) if compact else nbrs, health, carry.k + 1, carry.overflow), obs
@@ -202,6 +211,9 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
             obs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), obs, obs2)
     else:
         carry, obs = lax.scan(body, carry, None, length=n_steps)
+    if checkpoint in ("step", "nested") and observe is not None:  # observables of steps 0..n-1 -> 1..n
+        last = observe(carry.state, params, consts)
+        obs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[1:], b[None]]), obs, last)
     return carry.state, obs, carry.health, _unpack(carry.nbrs) if compact else carry.nbrs
 
 

@@ -20,6 +20,7 @@ Checked against jax AD in float64 (tests/test_sph_adjoint.py) for the state and 
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Optional
 
 import jax
@@ -32,7 +33,7 @@ from jaxsph.neighbors import NeighborSpec, displacement_fn
 from jaxsph.pairs import materialize, pair_geometry
 from jaxsph.params import SPHParams
 
-ROW_BLOCKS = 4  # blocks of fluid rows per pass (200-step dam break, 10 k particles: 4 fastest of 1/2/4/8)
+ROW_BLOCKS = int(__import__("os").environ.get("RB", 4))  # blocks of fluid rows per pass (200-step dam break, 10 k particles: 4 fastest of 1/2/4/8)
 
 
 def supported(ph) -> bool:
@@ -85,13 +86,14 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
 
     @jax.custom_vjp
     def core(state, idx, p, consts):
-        return step(state, _Idx(idx), p, consts)
+        return step(state, _Idx(idx.astype(jnp.int32)), p, consts)
 
     def fwd(state, idx, p, consts):
         return core(state, idx, p, consts), (state, idx, p, consts)
 
     def bwd(res, ct):
         state, idx, p, consts = res
+        idx = idx.astype(jnp.int32)  # the residual may be the packed int16 ids
         pos, vel, rho = state.pos, state.vel, state.rho
         n = pos.shape[0]
         dt = p.dt
@@ -107,7 +109,8 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
                 jc = jnp.minimum(pr.j, n - 1)
                 w = jnp.where(fj, kern.w(pr.r, h, dim), 0.0)
                 return (w.sum(1), (w * P0[jc]).sum(1), (w * rho[jc] * pr.dr[..., -1]).sum(1))
-            sw, spw, sry = _rowwise(wall_sums, nf, n, 1)
+            with jax.named_scope("ph_wallsums"):
+                sw, spw, sry = _rowwise(wall_sums, nf, n, 1)
             has = sw > 1e-12
             swh = jnp.where(has, sw, 1.0)
             pw = jnp.where(has, (spw - p.g * sry) / swh, p.p_atm)
@@ -124,16 +127,21 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
             return jnp.where(mask & (vr < 0.0), q, 0.0)
 
         def forces(rows):
+            """Pressure and viscous (without alpha) accelerations of the rows."""
             pr, F = geometry(pos, rows, idx)
             jc = jnp.minimum(pr.j, n - 1)
             ri, pi, vi = rows(rhof)[:, None], rows(prs)[:, None], rows(velm)[:, None]
             rj, pj, vj = rhof[jc], prs[jc], velm[jc]
-            c = -m * (pi / ri**2 + pj / rj**2)
-            if ph.viscosity == "artificial":
-                vr = ((vi - vj) * pr.dr).sum(-1)
-                c = c + p.alpha * visc_q(pr.r, ri, rj, vr, pr.mask) * vr
-            return jnp.sum(jnp.where(pr.mask, c * F, 0.0)[..., None] * pr.dr, 1)
-        acc = _rowwise(forces, 0, nf, ROW_BLOCKS)
+            cp = jnp.where(pr.mask, -m * (pi / ri**2 + pj / rj**2) * F, 0.0)
+            acc_p = jnp.sum(cp[..., None] * pr.dr, 1)
+            if ph.viscosity != "artificial":
+                return acc_p, jnp.zeros_like(acc_p)
+            vr = ((vi - vj) * pr.dr).sum(-1)
+            cv = visc_q(pr.r, ri, rj, vr, pr.mask) * vr * F
+            return acc_p, jnp.sum(cv[..., None] * pr.dr, 1)
+        with jax.named_scope("ph_forces"):
+            acc_p, acc_vu = _rowwise(forces, 0, nf, ROW_BLOCKS)
+        acc = acc_p + p.alpha * acc_vu
         if ph.gravity:
             acc = acc.at[:, -1].add(-p.g)
         if ph.body:
@@ -143,6 +151,7 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
         # ---- continuity and diffusion (drho = sum m (v'_k - v'_j) . grad W + diffusion), rho' = rho + dt drho
         D = materialize(jnp.concatenate([dt * Rb[:nf], jnp.zeros((n - nf,), Rb.dtype)]))
         dH = -p.rho0 * p.g / p.c0**2  # d H / d dy, H_kj = -rho0 g dy / c0^2
+        diffuse = ph.density_diffusion
 
         def density_adjoint(fluid_rows):
             def fn(rows):
@@ -155,40 +164,32 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
                 u = rows(velp)[:, None] - velp[jc]
                 udr = (u * dr).sum(-1)
                 vt = m * jnp.sum((Ds * F)[..., None] * dr, 1)
-                xt = m * (Ds[..., None] * (F[..., None] * u + (Fp * udr)[..., None] * dr)).sum(1)
-                zero = jnp.zeros_like(vt[:, 0])
-                cont = m * jnp.sum(jnp.where(mask, F * udr, 0.0), 1)
-                out = dict(v=vt, x=xt, rho=zero, drho=cont, rho0=Dk[:, 0] * cont / p.rho0, c0=zero, delta=zero,
-                           g=zero)
-                if ph.density_diffusion and fluid_rows:
+                xpair = m * Ds[..., None] * (F[..., None] * u + (Fp * udr)[..., None] * dr)
+                out = dict(v=vt, cont=m * jnp.sum(jnp.where(mask, F * udr, 0.0), 1))
+                if diffuse and fluid_rows:
                     fm = mask & (pr.j < nf)
                     ri, rj = rows(rhof)[:, None], rhof[jc]
                     Phi = F * r2 / (r2 + eta2)
                     Phip = Fp * r2 / (r2 + eta2) + F * 2.0 * eta2 / (r2 + eta2) ** 2  # Phi'(r) / r
                     H = dH * dr[..., -1]
-                    base = h * p.c0 * m * 2.0 * Phi
-                    Dkm, Djm = jnp.where(fm, Dk, 0.0), jnp.where(fm, Dj, 0.0)
-                    kap = p.delta * h * p.c0 * m * 2.0
-                    out["rho"] = jnp.sum(Dkm * kap * Phi / rj
-                                         + Djm * kap * (-Phi / ri - (rj - ri + H) * Phi / ri**2), 1)
-                    t = (Dkm * kap / rj)[..., None] * ((ri - rj - H) * Phip)[..., None] * dr \
-                        + (Djm * kap / ri)[..., None] * ((rj - ri + H) * Phip)[..., None] * dr
-                    t = t.at[..., -1].add(-(Dkm * kap / rj - Djm * kap / ri) * Phi * dH)
-                    out["x"] = out["x"] + t.sum(1)
-                    psi1 = jnp.where(fm, base / rj * (ri - rj - H), 0.0)  # diffusion term / delta
-                    out["drho"] = out["drho"] + p.delta * psi1.sum(1)
-                    out["delta"] = jnp.sum(Dkm * psi1, 1)
-                    dpsi_dH = jnp.where(fm, -p.delta * base / rj, 0.0)
-                    out["c0"] = jnp.sum(Dkm * (p.delta * psi1 / p.c0 + dpsi_dH * (-2.0 * H / p.c0)), 1)
-                    out["rho0"] = out["rho0"] + jnp.sum(Dkm * (p.delta * psi1 / p.rho0 + dpsi_dH * H / p.rho0), 1)
-                    out["g"] = jnp.sum(Dkm * dpsi_dH * (-p.rho0 * dr[..., -1] / p.c0**2), 1)
+                    base = jnp.where(fm, h * p.c0 * m * 2.0 * Phi, 0.0)  # diffusion = delta base (rho_k - rho_j - H) / rho_j
+                    ck, cj = Dk * p.delta * base / rj, Dj * p.delta * base / ri  # this pair's and its mirror's
+                    out["rho"] = jnp.sum(ck - cj - cj * (rj - ri + H) / ri, 1)
+                    phip = jnp.where(fm, h * p.c0 * m * 2.0 * Phip, 0.0)
+                    xpair = xpair + (((Dk * p.delta / rj) * (ri - rj - H) + (Dj * p.delta / ri) * (rj - ri + H))
+                                     * phip)[..., None] * dr
+                    xpair = xpair.at[..., -1].add(-(ck - cj) * dH)
+                    out["diff"] = jnp.sum(base / rj * (ri - rj - H), 1)  # diffusion rate / delta
+                    out["hsum"] = jnp.sum(base * dr[..., -1] / rj, 1)
+                out["x"] = xpair.sum(1)
                 return out
             return fn
-        dF = _rowwise(density_adjoint(True), 0, nf, ROW_BLOCKS)
-        dW = _rowwise(density_adjoint(False), nf, n, 1) if n > nf else None
-        cat = (lambda a, b: jnp.concatenate([a, b])) if dW is not None else (lambda a, b: a)
-        Vt = cat(Vb[:nf] + dt * Xb[:nf] + dF["v"], Vb[nf:] + dW["v"] if dW is not None else None)
-        drho = dF["drho"]
+        with jax.named_scope("ph_densF"):
+            dF = _rowwise(density_adjoint(True), 0, nf, ROW_BLOCKS)
+        with jax.named_scope("ph_densW"):
+            dW = _rowwise(density_adjoint(False), nf, n, 1) if n > nf else None
+        Vt = Vb + jnp.concatenate([dt * Xb[:nf] + dF["v"], dW["v"]]) if dW is not None else Vb + dt * Xb + dF["v"]
+        drho = dF["cont"] + (p.delta * dF["diff"] if diffuse else 0.0)
 
         # ---- momentum: cotangent A of the fluid accelerations (walls: 0)
         A = materialize(jnp.concatenate([dt * Vt[:nf], jnp.zeros((n - nf, dim), Vt.dtype)]))
@@ -200,54 +201,43 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
                 Fp = Fp_of(pr.r)
                 dr, mask = pr.dr, pr.mask
                 ri, pi, vi = rows(rhof)[:, None], rows(prs)[:, None], rows(velm)[:, None]
-                rj, pj, vj = rhof[jc], prs[jc], velm[jc]
+                rj, pj = rhof[jc], prs[jc]
                 dA = rows(A)[:, None] - A[jc]
-                s = jnp.where(mask, F * (dA * dr).sum(-1), 0.0)  # (A_k - A_j) . grad W
                 dAdr = (dA * dr).sum(-1)
-                c = jnp.where(mask, -m * (pi / ri**2 + pj / rj**2), 0.0)
-                out = dict(p=jnp.sum(-m / ri**2 * s, 1), rho=jnp.sum(2.0 * m * pi / ri**3 * s, 1))
-                geo = F[..., None] * dA + (Fp * dAdr)[..., None] * dr
-                xt = c[..., None] * geo
-                vt = jnp.zeros_like(rows(vel))
-                sk = jnp.where(mask, F * (rows(A)[:, None] * dr).sum(-1), 0.0)  # A_k . grad W (pairs of row k)
-                zero = jnp.zeros_like(out["p"])
-                out.update(rho0=jnp.sum(c * sk, 1) / p.rho0, alpha=zero, c0=zero)
+                s = jnp.where(mask, F * dAdr, 0.0)  # (A_k - A_j) . grad W
+                coef = jnp.where(mask, -m * (pi / ri**2 + pj / rj**2), 0.0)
+                pbar = -m / ri**2 * s
+                rbar = 2.0 * m * pi / ri**3 * s
+                vcoef = jnp.zeros_like(s)
+                xextra = 0.0
                 if ph.viscosity == "artificial":
+                    vj = velm[jc]
                     vr = ((vi - vj) * dr).sum(-1)
-                    q = visc_q(pr.r, ri, rj, vr, mask)
-                    r2 = pr.r * pr.r
-                    aq = p.alpha * q
-                    xt = xt + aq[..., None] * ((s[..., None]) * (vi - vj) + vr[..., None] * geo
-                                               - (vr * s * 2.0 / (r2 + eta2))[..., None] * dr)
-                    vt = jnp.sum((aq * s)[..., None] * dr, 1)
-                    out["rho"] = out["rho"] + jnp.sum(-aq * vr * s / (ri + rj), 1)
-                    per = q * vr * sk  # d(acc . A)/d alpha, pair by pair
-                    out["alpha"] = per.sum(1)
-                    out["c0"] = p.alpha * per.sum(1) / p.c0
-                    out["rho0"] = out["rho0"] + p.alpha * per.sum(1) / p.rho0
-                out.update(x=xt.sum(1), v=vt)
-                if walls and fluid_rows:  # wall extrapolation sums, read from the walls' side
+                    aq = p.alpha * visc_q(pr.r, ri, rj, vr, mask)
+                    coef = coef + aq * vr
+                    vcoef = aq * s
+                    rbar = rbar - aq * vr * s / (ri + rj)
+                    xextra = vcoef[..., None] * (vi - vj) - (vr * vcoef * 2.0 / (pr.r**2 + eta2))[..., None] * dr
+                xpair = coef[..., None] * (F[..., None] * dA + (Fp * dAdr)[..., None] * dr) + xextra
+                if walls and fluid_rows:  # the walls' extrapolation sums, read from the fluid side
                     wj = mask & (pr.j >= nf)
                     w = jnp.where(wj, kern.w(pr.r, h, dim), 0.0)
                     dw = jnp.where(wj, kern.dw(pr.r, h, dim) / pr.r, 0.0)
-                    S = Sbar[jc]  # (.., 3): sw, spw, sry cotangents of the wall j
+                    S = Sbar[jc]  # (.., 3): cotangents of the wall j's sums sw, spw, sry
                     dy_wf = -dr[..., -1]
                     wbar = S[..., 0] + S[..., 1] * pi + S[..., 2] * ri * dy_wf
-                    out["p"] = out["p"] + jnp.sum(S[..., 1] * w, 1)
-                    out["rho_state"] = jnp.sum(S[..., 2] * w * dy_wf, 1)
-                    xw = (wbar * dw)[..., None] * dr
-                    out["x"] = (out["x"] + xw.sum(1)).at[:, -1].add(-jnp.sum(S[..., 2] * rows(rho)[:, None] * w, 1))
-                return out
+                    pbar = pbar + S[..., 1] * w
+                    rbar = rbar + S[..., 2] * w * dy_wf
+                    xpair = (xpair + (wbar * dw)[..., None] * dr).at[..., -1].add(-S[..., 2] * ri * w)
+                return dict(p=pbar.sum(1), rho=rbar.sum(1), v=jnp.sum(vcoef[..., None] * dr, 1), x=xpair.sum(1))
             return fn
 
-        pbar_w = rbar_w = None
         params_bar = {}
         if walls and n > nf:
-            mW = _rowwise(momentum_adjoint(False), nf, n, 1)
-            pbar_w, rbar_w = mW["p"], mW["rho"]
-            # rho_w = EOS^-1(pw): cotangents of pw and of the parameters
-            pw_from_rho, p_from_rho = rho_w_vjp(rbar_w)
-            pwbar = pbar_w + pw_from_rho
+            with jax.named_scope("ph_momW"):
+                mW = _rowwise(momentum_adjoint(False), nf, n, 1)
+            pw_from_rho, p_from_rho = rho_w_vjp(mW["rho"])  # rho_w = EOS^-1(pw)
+            pwbar = mW["p"] + pw_from_rho
             sbar_pw = jnp.where(has, pwbar / swh, 0.0)
             sbar_ry = jnp.where(has, -p.g * pwbar / swh, 0.0)
             sbar_w = jnp.where(has, -pw * pwbar / swh, 0.0)
@@ -267,12 +257,14 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
                 wbar = S[..., 0] + S[..., 1] * P0[jc] + S[..., 2] * rho[jc] * pr.dr[..., -1]
                 x = jnp.sum((wbar * dw)[..., None] * pr.dr, 1)
                 return x.at[:, -1].add(jnp.sum(S[..., 2] * rho[jc] * w, 1))
-            xw_walls = _rowwise(wall_rows_x, nf, n, 1)
-        mF = _rowwise(momentum_adjoint(True), 0, nf, ROW_BLOCKS)
+            with jax.named_scope("ph_wallx"):
+                xw_walls = _rowwise(wall_rows_x, nf, n, 1)
+        with jax.named_scope("ph_momF"):
+            mF = _rowwise(momentum_adjoint(True), 0, nf, ROW_BLOCKS)
 
         # ---- assemble the state cotangent
         pbar_f = mF["p"]
-        rbar_f = Rb[:nf] + dF["rho"] + mF["rho"] + mF.get("rho_state", 0.0)
+        rbar_f = Rb[:nf] + mF["rho"] + (dF["rho"] if diffuse else 0.0)
         _, eos_vjp = jax.vjp(lambda a, q: eos.pressure(ph.eos, a, q), rho[:nf], p)
         rho_from_p, p_eos = eos_vjp(pbar_f)
         xbar_f = Xb[:nf] + dF["x"] + mF["x"]
@@ -291,11 +283,16 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
         zero = jnp.zeros((), pos.dtype)
         pb = dict(c0=zero, rho0=zero, gamma=zero, alpha=zero, eps_xsph=zero, delta=zero, nu=zero, p_atm=zero,
                   g=zero, body=zero, wall_coef=zero, dt=zero)
-        pb["rho0"] = pb["rho0"] + jnp.sum(mF["rho0"]) + jnp.sum(dF["rho0"])
-        pb["alpha"] = jnp.sum(mF["alpha"])
-        pb["c0"] = jnp.sum(mF["c0"]) + jnp.sum(dF["c0"])
-        pb["delta"] = jnp.sum(dF["delta"])
-        pb["g"] = jnp.sum(dF["g"])
+        Af, Df = A[:nf], D[:nf]
+        pb["alpha"] = jnp.sum(Af * acc_vu)
+        pb["c0"] = p.alpha * pb["alpha"] / p.c0
+        pb["rho0"] = (jnp.sum(Af * acc_p) + p.alpha * pb["alpha"] + jnp.sum(Df * dF["cont"])) / p.rho0
+        if diffuse:
+            dd, hh = jnp.sum(Df * dF["diff"]), jnp.sum(Df * dF["hsum"])
+            pb["delta"] = dd
+            pb["c0"] = pb["c0"] + p.delta * dd / p.c0 - 2.0 * p.delta * p.rho0 * p.g / p.c0**3 * hh
+            pb["rho0"] = pb["rho0"] + p.delta * dd / p.rho0 + p.delta * p.g / p.c0**2 * hh
+            pb["g"] = p.delta * p.rho0 / p.c0**2 * hh
         if ph.gravity:
             pb["g"] = pb["g"] - jnp.sum(A[:nf, -1])
         if ph.body:
