@@ -10,7 +10,7 @@ field is computed into memory first (``materialize``).
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,12 +30,10 @@ def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array, rows:
     return pair_geometry(displacement, pos, pos[rows], idx[rows])
 
 
-def pair_geometry(displacement: Callable, pos: jax.Array, pos_i: jax.Array, idx: jax.Array,
-                  pos_j: Optional[jax.Array] = None) -> Pairs:
-    """Pairs of the rows ``idx`` (R, K) of a neighbour list whose own positions are ``pos_i`` (R, dim); ``pos_j``:
-    the neighbours' positions if already gathered."""
+def pair_geometry(displacement: Callable, pos: jax.Array, pos_i: jax.Array, idx: jax.Array) -> Pairs:
+    """Pairs of the rows ``idx`` (R, K) of a neighbour list whose own positions are ``pos_i`` (R, dim)."""
     n = pos.shape[0]
-    pos_j = _take(pos, idx) if pos_j is None else pos_j
+    pos_j = _take(pos, idx)
     dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos_i, pos_j).astype(pos.dtype)  # box may be f64
     r2 = jnp.sum(dr * dr, axis=-1)
     mask = (idx < n) & (r2 > 0.0)

@@ -114,7 +114,7 @@ def _remat_body(model, params, consts, observe, fatal, compact=False):
     ``step_vjp`` where it has one (SPH: the hand-written derivative of ``sph/adjoint.py``), outside
     ``forward_mode``."""
 
-    step_vjp = None if (_FORWARD_MODE.get() or __import__("os").environ.get("NOADJ")) else getattr(model, "step_vjp", None)
+    step_vjp = None if _FORWARD_MODE.get() else getattr(model, "step_vjp", None)
 
     if step_vjp is not None:  # its residuals are its inputs (the packed ids included): nothing to rematerialise
         def physics(state, nbrs):

@@ -1,26 +1,28 @@
-"""Hand-written reverse-mode derivative (VJP) of the SPH step, used by the rematerialising gradient options.
+"""Hand-written reverse-mode derivative (VJP) of the SPH step, used by the "step" and "nested" gradient options.
 
-``make_step_vjp(physics, spec, n_fluid, step)`` returns ``step`` with a ``jax.custom_vjp`` whose backward pass
-is derived by hand (``None`` for the terms it does not cover).  Covered: continuity density, linear or Tait
-EOS, artificial viscosity or none, delta-SPH diffusion, dummy walls without no-slip (or no walls), gravity and
-body force, any kernel, fluid particles ordered first.  Not covered (AD is used): summation density, XSPH,
-laminar viscosity, repulsive walls, no-slip walls.
+``make_step_vjp(physics, spec, n_fluid, step_aux)`` returns the step as a ``jax.custom_vjp`` whose backward
+pass is derived by hand, or ``None`` for physics it does not cover.  Covered: continuity density, linear or
+Tait EOS, artificial viscosity or none, delta-SPH diffusion, dummy walls without no-slip (or no walls),
+gravity and body force, any kernel, fluid particles ordered first.  Not covered (jax AD is used): summation
+density, XSPH, laminar viscosity, repulsive walls, no-slip walls.  ``jax.jvp`` cannot go through a
+custom_vjp: forward mode uses the plain step (``run.forward_mode``).
 
-Why: jax's transposed program of the step materialises ~100 (N, K) intermediates and turns each of its 8
-neighbour gathers into a scatter-add; on a 2-core CPU its backward pass took ~5x the forward step.  Here the
-list's symmetry (j is a neighbour of i iff i is one of j) makes every pair sum *row-local*: for a pair force
-c_ij grad W_ij with symmetric c, the cotangent of particle k collects (A_k - A_j) from its own row (A: the
-cotangent of the acceleration), so the backward pass only gathers and never scatters.  Rows are processed in
-blocks (``lax.map``) so a block's intermediates stay in cache.
+The residuals are the step's inputs and the fluid's pair accelerations, so nothing is rematerialised: the
+backward pass recomputes the wall extrapolation and the pair geometry itself.  The neighbour list's symmetry
+(j is a neighbour of i iff i is one of j) makes every pair sum row-local: for a pair force c_ij grad W_ij with
+symmetric c, particle k's cotangents collect (A_k - A_j) from its own row (A: the cotangent of the
+acceleration), so the backward pass gathers and never scatters.  Rows go in blocks (``lax.map``) so that a
+block's (rows, K) intermediates stay in cache.  Measured (10 k particles, 2-core CPU, float32): the backward
+of one step 7.0-8.1 ms against jax AD's 7.2-7.8 ms in isolation; in a 200-step gradient, where AD must also
+recompute the step, 2.02-2.07 s against 2.22 s.
 
-Notation (per pair k-j of row k): dr = x_k - x_j, r = |dr|, F = W'(r)/r (so grad_k W = F dr),
-F'_r = F'(r)/r, eta2 = 0.01 h^2; the identity d(F dr . a)/d dr = F a + F'_r (a . dr) dr is used throughout.
-Checked against jax AD in float64 (tests/test_sph_adjoint.py) for the state and every parameter.
+Notation (pair k-j of row k): dr = x_k - x_j, r = |dr|, F = W'(r)/r (so grad_k W = F dr), F'_r = F'(r)/r,
+eta2 = 0.01 h^2; d(F dr . a)/d dr = F a + F'_r (a . dr) dr is used throughout.  tests/test_sph_adjoint.py
+checks it against jax AD in float64, for the state and every parameter.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Callable, Optional
 
 import jax
@@ -33,7 +35,7 @@ from jaxsph.neighbors import NeighborSpec, displacement_fn
 from jaxsph.pairs import materialize, pair_geometry
 from jaxsph.params import SPHParams
 
-ROW_BLOCKS = int(__import__("os").environ.get("RB", 4))  # blocks of fluid rows per pass (200-step dam break, 10 k particles: 4 fastest of 1/2/4/8)
+ROW_BLOCKS = 4  # blocks of fluid rows per pass (200-step dam break, 10 k particles: 2.07 s with 4, 2.51 with 2, 2.32 with 8)
 
 
 def supported(ph) -> bool:
@@ -63,7 +65,7 @@ def _rowwise(fn, start: int, stop: int, nblk: int):
     return outs[0] if len(outs) == 1 else jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *outs)
 
 
-def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable) -> Optional[Callable]:
+def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step_aux: Callable) -> Optional[Callable]:
     """``step`` with the hand-written VJP, or None where ``ph`` has terms it does not cover."""
     if n_fluid is None or not supported(ph):
         return None
@@ -86,13 +88,14 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
 
     @jax.custom_vjp
     def core(state, idx, p, consts):
-        return step(state, _Idx(idx.astype(jnp.int32)), p, consts)
+        return step_aux(state, _Idx(idx.astype(jnp.int32)), p, consts)[0]
 
     def fwd(state, idx, p, consts):
-        return core(state, idx, p, consts), (state, idx, p, consts)
+        new, acc_pairs = step_aux(state, _Idx(idx.astype(jnp.int32)), p, consts)
+        return new, (state, idx, p, consts, acc_pairs)
 
     def bwd(res, ct):
-        state, idx, p, consts = res
+        state, idx, p, consts, acc_pairs = res
         idx = idx.astype(jnp.int32)  # the residual may be the packed int16 ids
         pos, vel, rho = state.pos, state.vel, state.rho
         n = pos.shape[0]
@@ -100,6 +103,7 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
         m = p.rho0 * dp**dim
         Xb, Vb, Rb = ct.pos, ct.vel, ct.rho
         P0 = eos.pressure(ph.eos, rho, p)
+        e_up = jnp.zeros((dim,), pos.dtype).at[-1].set(1.0)  # unit vector along the last axis (an .at[] update is one more pass)
 
         # ---- forward quantities: wall extrapolation, accelerations, new velocities
         if walls:
@@ -126,22 +130,7 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
             q = m * p.c0 * h / ((r * r + eta2) * 0.5 * (ri + rj))
             return jnp.where(mask & (vr < 0.0), q, 0.0)
 
-        def forces(rows):
-            """Pressure and viscous (without alpha) accelerations of the rows."""
-            pr, F = geometry(pos, rows, idx)
-            jc = jnp.minimum(pr.j, n - 1)
-            ri, pi, vi = rows(rhof)[:, None], rows(prs)[:, None], rows(velm)[:, None]
-            rj, pj, vj = rhof[jc], prs[jc], velm[jc]
-            cp = jnp.where(pr.mask, -m * (pi / ri**2 + pj / rj**2) * F, 0.0)
-            acc_p = jnp.sum(cp[..., None] * pr.dr, 1)
-            if ph.viscosity != "artificial":
-                return acc_p, jnp.zeros_like(acc_p)
-            vr = ((vi - vj) * pr.dr).sum(-1)
-            cv = visc_q(pr.r, ri, rj, vr, pr.mask) * vr * F
-            return acc_p, jnp.sum(cv[..., None] * pr.dr, 1)
-        with jax.named_scope("ph_forces"):
-            acc_p, acc_vu = _rowwise(forces, 0, nf, ROW_BLOCKS)
-        acc = acc_p + p.alpha * acc_vu
+        acc = acc_pairs
         if ph.gravity:
             acc = acc.at[:, -1].add(-p.g)
         if ph.body:
@@ -178,7 +167,7 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
                     phip = jnp.where(fm, h * p.c0 * m * 2.0 * Phip, 0.0)
                     xpair = xpair + (((Dk * p.delta / rj) * (ri - rj - H) + (Dj * p.delta / ri) * (rj - ri + H))
                                      * phip)[..., None] * dr
-                    xpair = xpair.at[..., -1].add(-(ck - cj) * dH)
+                    xpair = xpair - ((ck - cj) * dH)[..., None] * e_up
                     out["diff"] = jnp.sum(base / rj * (ri - rj - H), 1)  # diffusion rate / delta
                     out["hsum"] = jnp.sum(base * dr[..., -1] / rj, 1)
                 out["x"] = xpair.sum(1)
@@ -210,10 +199,13 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
                 rbar = 2.0 * m * pi / ri**3 * s
                 vcoef = jnp.zeros_like(s)
                 xextra = 0.0
+                alpha_bar = jnp.zeros_like(s)
                 if ph.viscosity == "artificial":
                     vj = velm[jc]
                     vr = ((vi - vj) * dr).sum(-1)
-                    aq = p.alpha * visc_q(pr.r, ri, rj, vr, mask)
+                    q = visc_q(pr.r, ri, rj, vr, mask)
+                    alpha_bar = q * vr * F * (rows(A)[:, None] * dr).sum(-1)  # A_k . d(acc_k)/d alpha
+                    aq = p.alpha * q
                     coef = coef + aq * vr
                     vcoef = aq * s
                     rbar = rbar - aq * vr * s / (ri + rj)
@@ -228,8 +220,9 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
                     wbar = S[..., 0] + S[..., 1] * pi + S[..., 2] * ri * dy_wf
                     pbar = pbar + S[..., 1] * w
                     rbar = rbar + S[..., 2] * w * dy_wf
-                    xpair = (xpair + (wbar * dw)[..., None] * dr).at[..., -1].add(-S[..., 2] * ri * w)
-                return dict(p=pbar.sum(1), rho=rbar.sum(1), v=jnp.sum(vcoef[..., None] * dr, 1), x=xpair.sum(1))
+                    xpair = xpair + (wbar * dw)[..., None] * dr - (S[..., 2] * ri * w)[..., None] * e_up
+                return dict(p=pbar.sum(1), rho=rbar.sum(1), v=jnp.sum(vcoef[..., None] * dr, 1), x=xpair.sum(1),
+                            alpha=alpha_bar.sum(1))
             return fn
 
         params_bar = {}
@@ -284,9 +277,9 @@ def make_step_vjp(ph, spec: NeighborSpec, n_fluid: Optional[int], step: Callable
         pb = dict(c0=zero, rho0=zero, gamma=zero, alpha=zero, eps_xsph=zero, delta=zero, nu=zero, p_atm=zero,
                   g=zero, body=zero, wall_coef=zero, dt=zero)
         Af, Df = A[:nf], D[:nf]
-        pb["alpha"] = jnp.sum(Af * acc_vu)
+        pb["alpha"] = jnp.sum(mF["alpha"])
         pb["c0"] = p.alpha * pb["alpha"] / p.c0
-        pb["rho0"] = (jnp.sum(Af * acc_p) + p.alpha * pb["alpha"] + jnp.sum(Df * dF["cont"])) / p.rho0
+        pb["rho0"] = (jnp.sum(Af * acc_pairs) + jnp.sum(Df * dF["cont"])) / p.rho0
         if diffuse:
             dd, hh = jnp.sum(Df * dF["diff"]), jnp.sum(Df * dF["hsum"])
             pb["delta"] = dd
