@@ -45,7 +45,7 @@ from jaxsph import eos
 from jaxsph import neighbors as nb
 from jaxsph.kernels import get_kernel
 from jaxsph.params import SPHParams
-from jaxsph.run import CHECKPOINTS, Health, forward_mode, healthy, in_forward_mode, rollout
+from jaxsph.run import CHECKPOINTS, Health, healthy, rollout
 from jaxsph.sph.state import State
 
 # ----------------------------------------------------------------------------------------------- set-up pieces
@@ -109,8 +109,6 @@ def run(setup, params: SPHParams, state0: State, nbrs, n_steps: int, observe: Op
     m = setup.model
     if checkpoint not in CHECKPOINTS:
         raise ValueError(f"checkpoint: unknown '{checkpoint}', allowed: {', '.join(CHECKPOINTS)}")
-    if checkpoint == "auto" and in_forward_mode():
-        checkpoint = "none"  # forward mode stores nothing per step
     if checkpoint == "auto":
         from jaxsph.run import choose_checkpoint
         checkpoint, auto_chunk, _ = choose_checkpoint(m, params, state0, setup.consts, nbrs, n_steps, observe,
@@ -270,8 +268,7 @@ def value_and_grad(f: Callable, mode: str = "auto", has_aux: bool = False) -> Ca
         def along(t):
             return jax.jvp(f_flat, (flat,), (t,), has_aux=True)
 
-        with forward_mode():
-            val, dval, aux = jax.vmap(along, out_axes=(None, 0, None))(jnp.eye(flat.size, dtype=flat.dtype))
+        val, dval, aux = jax.vmap(along, out_axes=(None, 0, None))(jnp.eye(flat.size, dtype=flat.dtype))
         grad = unravel(dval.astype(flat.dtype))
         return ((val, aux) if has_aux else val), grad
     return vg

@@ -27,14 +27,10 @@ class Pairs(NamedTuple):
 def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array, rows: slice = slice(None)) -> Pairs:
     """Pair geometry of a Dense neighbour list ``idx`` (N, K) at positions ``pos`` (N, dim), for the particles
     ``rows`` (a static slice: a contiguous block of particles, e.g. the fluid ones; default all)."""
-    return pair_geometry(displacement, pos, pos[rows], idx[rows])
-
-
-def pair_geometry(displacement: Callable, pos: jax.Array, pos_i: jax.Array, idx: jax.Array) -> Pairs:
-    """Pairs of the rows ``idx`` (R, K) of a neighbour list whose own positions are ``pos_i`` (R, dim)."""
     n = pos.shape[0]
+    idx = idx[rows]
     pos_j = _take(pos, idx)
-    dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos_i, pos_j).astype(pos.dtype)  # box may be f64
+    dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos[rows], pos_j).astype(pos.dtype)  # box may be f64
     r2 = jnp.sum(dr * dr, axis=-1)
     mask = (idx < n) & (r2 > 0.0)
     r = jnp.sqrt(jnp.where(mask, r2, 1.0))

@@ -12,8 +12,6 @@ Two entry points share one step body:
 
 from __future__ import annotations
 
-import contextlib
-import contextvars
 import math
 import sys
 import time
@@ -110,55 +108,21 @@ def _remat_body(model, params, consts, observe, fatal, compact=False):
     ``jax.checkpoint``, then flags and the neighbour update for the new positions (the carried list is the
     one of the carried state).  The update (a jax-md rebuild costs ~10 ms at 10 k particles; the dam break
     rebuilds ~110 times in 2 000 steps) and the flags take no part in the derivative and so are not recomputed
-    in the backward pass, as they are when the whole step is rematerialised.  The step is the model's
-    ``step_vjp`` where it has one (SPH: the hand-written derivative of ``sph/adjoint.py``), outside
-    ``forward_mode``."""
-
-    step_vjp = None if _FORWARD_MODE.get() else getattr(model, "step_vjp", None)
-
-    if step_vjp is not None:  # its residuals are its inputs (the packed ids included): nothing to rematerialise
-        def physics(state, nbrs):
-            return step_vjp(state, nbrs, params, consts)
-    else:
-        @partial(jax.checkpoint, prevent_cse=False)
-        def physics(state, nbrs):
-            return model.step(state, _unpack(nbrs) if compact else nbrs, params, consts)
+    in the backward pass, as they are when the whole step is rematerialised."""
 
     @partial(jax.checkpoint, prevent_cse=False)
-    def observed(state):
-        return observe(state, params, consts) if observe is not None else ()
+    def physics(state, nbrs):
+        new = model.step(state, _unpack(nbrs) if compact else nbrs, params, consts)
+        return new, (observe(new, params, consts) if observe is not None else ())
 
     def body(carry: Carry, _):
-        # the observables of the state entering the step (their residual is that stored state; rollout shifts
-        # them by one step), so the backward pass needs no recomputed step output for them
-        obs = observed(carry.state)
         # physics gets the packed ids (the residual it keeps per step stays int16) and unpacks its own copy
-        state = physics(carry.state, carry.nbrs)
+        state, obs = physics(carry.state, carry.nbrs)
         nbrs = (_unpack(carry.nbrs) if compact else carry.nbrs).update(lax.stop_gradient(state.pos))
         health = merge_flags(carry.health, *model.check(state, params, consts), carry.k, fatal)
         return Carry(state, _pack(nbrs) if compact else nbrs, health, carry.k + 1, carry.overflow), obs
 
     return body
-
-
-_FORWARD_MODE = contextvars.ContextVar("jaxsph_forward_mode", default=False)
-
-
-@contextlib.contextmanager
-def forward_mode():
-    """Within this context, rollouts are traced for forward-mode differentiation (``jax.jvp``): "auto" resolves
-    to "none" (forward mode stores nothing per step) and "step"/"nested" use the plain step, whose jvp exists
-    (the hand-written reverse-mode derivative is a ``jax.custom_vjp``, which jvp cannot go through).
-    ``gradients.value_and_grad`` enters it for forward mode."""
-    token = _FORWARD_MODE.set(True)
-    try:
-        yield
-    finally:
-        _FORWARD_MODE.reset(token)
-
-
-def in_forward_mode() -> bool:
-    return _FORWARD_MODE.get()
 
 
 def _overflowed(nbrs):
@@ -180,8 +144,6 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
     (``choose_checkpoint``).  The checkpointed options carry the neighbour ids as int16 (N < 32767): they are
     most of a stored carry.
     """
-    if checkpoint == "auto" and _FORWARD_MODE.get():
-        checkpoint = "none"
     if checkpoint == "auto":  # under vmap the estimate is per member: pass memory_budget_gb = budget / batch
         checkpoint, auto_chunk, _ = choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe,
                                                       memory_budget_gb)
@@ -211,9 +173,6 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
             obs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), obs, obs2)
     else:
         carry, obs = lax.scan(body, carry, None, length=n_steps)
-    if checkpoint in ("step", "nested") and observe is not None:  # observables of steps 0..n-1 -> 1..n
-        last = observe(carry.state, params, consts)
-        obs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[1:], b[None]]), obs, last)
     return carry.state, obs, carry.health, _unpack(carry.nbrs) if compact else carry.nbrs
 
 

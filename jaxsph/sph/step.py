@@ -18,7 +18,7 @@ from jaxsph.flags import Flag, combine
 from jaxsph.kernels import get_kernel
 from jaxsph.neighbors import NeighborSpec, displacement_fn
 from jaxsph.pairs import gather_j, neighbor_pairs, neighbor_sum
-from jaxsph.sph import adjoint, density, momentum, viscosity, walls, xsph
+from jaxsph.sph import density, momentum, viscosity, walls, xsph
 from jaxsph.sph.physics import Physics
 from jaxsph.sph.state import Consts, State
 
@@ -37,7 +37,6 @@ class Model(NamedTuple):
     rates: Callable
     check: Callable
     kind: str = "sph"
-    step_vjp: Optional[Callable] = None  # ``step`` with the hand-written reverse-mode derivative (sph/adjoint.py)
 
 
 def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable] = None,
@@ -126,16 +125,15 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
             _traced("repulsive_wall")
             n_j = gather_j(consts.normal, pairs)
             acc = acc + neighbor_sum(walls.repulsive_pair(pairs.dr, n_j, ~fluid_j, p, h, dp), pairs.mask)
-        acc_pairs = acc
         if ph.gravity:
             acc = acc.at[:, -1].add(-p.g)
         if ph.body:
             acc = acc.at[:, 0].add(p.body)
-        return on_all(acc, fluid), prs, rho, (pairs, grad_w, w, fluid_j, sph_mask, rho_j, acc_pairs)
+        return on_all(acc, fluid), prs, rho, (pairs, grad_w, w, fluid_j, sph_mask, rho_j)
 
     def density_rate(rho, vel, v_j, p, fluid, ctx):
         """Continuity (+ diffusion) with the given velocities (v_j: gathered), on the pairs of ``forces``."""
-        pairs, grad_w, _, fluid_j, sph_mask, rho_j, _ = ctx
+        pairs, grad_w, _, fluid_j, sph_mask, rho_j = ctx
         mass = p.rho0 * dp**dim
         drho = neighbor_sum(density.continuity_pair(grad_w, vel[F][:, None], v_j, mass), sph_mask)
         if ph.density_diffusion:
@@ -156,13 +154,9 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
     def step(state: State, nbrs, p, consts: Consts) -> State:
         """Symplectic (staggered) leapfrog: the density is advanced with the NEW velocity v_{n+1/2}, so the
         acoustic oscillation rho <-> v is integrated symplectically (forward Euler in both is unstable)."""
-        return step_aux(state, nbrs, p, consts)[0]
-
-    def step_aux(state: State, nbrs, p, consts: Consts):
-        """(``step``, the pair accelerations of the fluid rows: pressure and viscosity, before gravity)."""
         fluid = consts.is_fluid
         acc, _, rho_now, ctx = forces(state, nbrs, p, consts)
-        pairs, _, w, fluid_j, _, rho_j, acc_pairs = ctx
+        pairs, _, w, fluid_j, _, rho_j = ctx
         vel = jnp.where(fluid[:, None], state.vel + p.dt * acc, state.vel)
         v_j = gather_j(vel, pairs)
         drift = vel[F]
@@ -178,9 +172,9 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
             pos = jnp.where(fluid[:, None], moved, state.pos)
         vel = vel.astype(state.vel.dtype)  # keep the carried dtypes when jax_enable_x64 is on
         if ph.density == "summation":
-            return State(pos, vel, None), acc_pairs
+            return State(pos, vel, None)
         rho = state.rho + p.dt * density_rate(rho_now, vel, v_j, p, fluid, ctx)
-        return State(pos, vel, rho.astype(state.rho.dtype)), acc_pairs
+        return State(pos, vel, rho.astype(state.rho.dtype))
 
     box = jnp.asarray(spec.box if check_box is None else check_box)
 
@@ -209,4 +203,4 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         crossings = jnp.sum(bad.get(Flag.WALL_CROSSING, jnp.zeros((), bool)), dtype=jnp.int32)
         return flags, first, crossings
 
-    return Model(ph, spec, step, rates, check, step_vjp=adjoint.make_step_vjp(ph, spec, n_fluid, step_aux))
+    return Model(ph, spec, step, rates, check)
