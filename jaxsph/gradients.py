@@ -24,7 +24,7 @@ Building blocks (all pure, so ``jax.grad``, ``jax.value_and_grad``, ``jax.jvp`` 
 - ``make_loss(...)``: a loss(theta) closure over one problem, for grad / jvp / vmap.
 - ``value_and_grad(loss, mode, has_aux)``: the gradient by reverse mode (``jax.value_and_grad``) or by forward
   mode (one ``jax.jvp`` per parameter, all tangents in one ``vmap``, the primal computed once).  Forward mode
-  stores nothing per step (memory of a plain run, no checkpointing needed) but costs ~2.5 forward runs per
+  stores nothing per step (memory of a plain run, no checkpointing needed) but costs ~2 forward runs per
   parameter; "auto" takes forward mode up to ``FORWARD_MAX_PARAMS`` parameters.  Both give the
   derivative of the same function (truncation's ``stop_gradient`` included).
 
@@ -235,10 +235,10 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
 
 
 GRADIENT_MODES = ("auto", "reverse", "forward")
-# "auto" takes forward mode up to this many parameters.  Measured (10 k particles x 2 000 steps, README's gradient
-# table): each tangent costs about 2 forward runs, so two tangents (5.6x the forward) already lose to reverse mode
-# with per-step checkpointing (4.1-4.6x); one tangent (2.8-2.9x) wins.
-FORWARD_MAX_PARAMS = 1
+# "auto" takes forward mode up to this many parameters.  Measured (10 k particles x 2 000 steps, c0 and alpha, one
+# process): two tangents 24.7-24.8 s in 1.1 GB against reverse mode with per-step checkpointing 28.3-28.6 s in
+# 3.2 GB; each tangent costs about 2 forward runs, so a third tangent would lose.
+FORWARD_MAX_PARAMS = 2
 
 
 def gradient_mode(mode: str, n_params: int) -> str:

@@ -67,8 +67,9 @@ def _pack(nbrs):
 
 
 def _unpack(nbrs):
-    """The int32 ids of a packed list, converted once (the barrier keeps XLA from fusing the conversion into
-    every consumer: a forward pass measured 5-10 % slower that way)."""
+    """The int32 ids of a packed list.  The barrier was meant to keep XLA from fusing the conversion into every
+    consumer; on CPU XLA removes barriers before fusion (none is left in the compiled program), so it has no
+    effect there (the 5-10 % once measured for it was within this machine's run-to-run spread)."""
     import dataclasses
     return dataclasses.replace(nbrs, idx=lax.optimization_barrier(nbrs.idx.astype(jnp.int32)))
 
