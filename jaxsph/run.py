@@ -67,11 +67,9 @@ def _pack(nbrs):
 
 
 def _unpack(nbrs):
-    """The int32 ids of a packed list.  The barrier was meant to keep XLA from fusing the conversion into every
-    consumer; on CPU XLA removes barriers before fusion (none is left in the compiled program), so it has no
-    effect there (the 5-10 % once measured for it was within this machine's run-to-run spread)."""
+    """The int32 ids of a packed list."""
     import dataclasses
-    return dataclasses.replace(nbrs, idx=lax.optimization_barrier(nbrs.idx.astype(jnp.int32)))
+    return dataclasses.replace(nbrs, idx=nbrs.idx.astype(jnp.int32))
 
 
 def merge_flags(h: Health, flags, part, cross, k, fatal) -> Health:
