@@ -42,7 +42,8 @@ def materialize(x):
     of a gather and evaluates it once per gathered element: a Tait pressure, gathered for 45 neighbour slots,
     raised rho to the power gamma 45 times per particle.  An optimisation barrier does not prevent this on CPU
     (it is removed before fusion); a conditional is not fused through.  Its predicate is data-dependent so it
-    is not folded; both branches return ``x`` (the second only for a NaN first element, bit for bit the same)."""
+    is not folded.  The first branch returns ``x``; the second, taken only when the first element is NaN,
+    returns ``x + 0.0`` (the same values, except that -0.0 becomes 0.0)."""
     return lax.cond(jnp.isnan(x.ravel()[0]), lambda a: a + 0.0, lambda a: a, x)
 
 

@@ -136,11 +136,11 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
     Pure and differentiable; the caller checks ``nbrs.did_buffer_overflow`` (``simulate_fixed`` does).
     ``checkpoint`` (reverse-mode memory): "none" stores every step's residuals; "step" rematerialises each
     step's physics and observables (stores one carry per step; the neighbour update and the flags run once,
-    after the step, so the returned list and its overflow flag are the final state's); "block" rematerialises blocks of ``chunk``
-    steps (one carry per block and one block's residuals: one recomputation, like "step", with memory
-    ~ 2 sqrt(n carry residual)); "nested" rematerialises chunks of ~sqrt(n) steps and each step inside (two
-    recomputations, least memory); "auto" picks the fastest that fits ``memory_budget_gb``
-    (``choose_checkpoint``).  The checkpointed options carry the neighbour ids as int16 (N < 32767): they are
+    after the step, so the returned list and its overflow flag are the final state's); "block"
+    rematerialises blocks of ``chunk`` steps (one carry per block and one block's residuals: one
+    recomputation, like "step", with memory ~ 2 sqrt(n carry residual)); "nested" rematerialises chunks of
+    ~sqrt(n) steps and each step inside (two recomputations, least memory); "auto" picks the fastest that fits
+    ``memory_budget_gb`` (``choose_checkpoint``).  The checkpointed options carry the neighbour ids as int16 (N < 32767): they are
     most of a stored carry.
     """
     if checkpoint == "auto":  # under vmap the estimate is per member: pass memory_budget_gb = budget / batch
