@@ -64,6 +64,14 @@ def neighbor_sum(values, mask):
     return jnp.sum(jnp.where(mm, values, 0.0), axis=1)
 
 
+def neighbor_sums(*terms):
+    """sum_j sum_t values_t[i, j] over each particle's neighbours, for terms (values_t, mask_t): the terms of one
+    rate go through one reduction.  Separate sums (one per term, then added) made XLA on CPU evaluate each
+    in its own pass over the pairs: the dam break's plain forward run took 15 % longer, its gradient 5-9 %."""
+    total = sum(jnp.where(m if v.ndim == 2 else m[..., None], v, 0.0) for v, m in terms)
+    return jnp.sum(total, axis=1)
+
+
 def safe_norm(x, axis=-1, eps=1e-30):
     """|x| with a finite gradient at x = 0."""
     s = jnp.sum(x * x, axis=axis)

@@ -17,7 +17,7 @@ from jaxsph import eos
 from jaxsph.flags import Flag, combine
 from jaxsph.kernels import get_kernel
 from jaxsph.neighbors import NeighborSpec, displacement_fn
-from jaxsph.pairs import gather_j, neighbor_pairs, neighbor_sum
+from jaxsph.pairs import gather_j, neighbor_pairs, neighbor_sum, neighbor_sums
 from jaxsph.sph import density, momentum, viscosity, walls, xsph
 from jaxsph.sph.physics import Physics
 from jaxsph.sph.state import Consts, State
@@ -112,19 +112,20 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
 
         rho_i, p_i = rho[F][:, None], prs[F][:, None]
         v_i = vel[F][:, None]
-        acc = neighbor_sum(momentum.pressure_pair(grad_w, p_i, p_j, rho_i, rho_j, mass), sph_mask)
+        terms = [(momentum.pressure_pair(grad_w, p_i, p_j, rho_i, rho_j, mass), sph_mask)]
         if ph.viscosity == "artificial":
             _traced("artificial_viscosity")
-            acc = acc + neighbor_sum(viscosity.artificial_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, v_j, rho_i,
-                                                        rho_j, mass, p, h), sph_mask)
+            terms.append((viscosity.artificial_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, v_j, rho_i, rho_j,
+                                                    mass, p, h), sph_mask))
         elif ph.viscosity == "laminar":
             _traced("laminar_viscosity")
-            acc = acc + neighbor_sum(viscosity.laminar_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, vv_j, rho_i,
-                                                     rho_j, mass, p, h), sph_mask)
+            terms.append((viscosity.laminar_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, vv_j, rho_i, rho_j,
+                                                 mass, p, h), sph_mask))
         if ph.wall == "repulsive":
             _traced("repulsive_wall")
             n_j = gather_j(consts.normal, pairs)
-            acc = acc + neighbor_sum(walls.repulsive_pair(pairs.dr, n_j, ~fluid_j, p, h, dp), pairs.mask)
+            terms.append((walls.repulsive_pair(pairs.dr, n_j, ~fluid_j, p, h, dp), pairs.mask))
+        acc = neighbor_sums(*terms)
         if ph.gravity:
             acc = acc.at[:, -1].add(-p.g)
         if ph.body:
@@ -135,12 +136,12 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         """Continuity (+ diffusion) with the given velocities (v_j: gathered), on the pairs of ``forces``."""
         pairs, grad_w, _, fluid_j, sph_mask, rho_j = ctx
         mass = p.rho0 * dp**dim
-        drho = neighbor_sum(density.continuity_pair(grad_w, vel[F][:, None], v_j, mass), sph_mask)
+        terms = [(density.continuity_pair(grad_w, vel[F][:, None], v_j, mass), sph_mask)]
         if ph.density_diffusion:
             _traced("density_diffusion")
-            drho = drho + neighbor_sum(density.diffusion_pair(pairs.dr, pairs.r[..., None], grad_w,
-                                                              rho[F][:, None], rho_j, mass, p, h),
-                                       pairs.mask & fluid_j)
+            terms.append((density.diffusion_pair(pairs.dr, pairs.r[..., None], grad_w, rho[F][:, None], rho_j, mass,
+                                                 p, h), pairs.mask & fluid_j))
+        drho = neighbor_sums(*terms)
         return on_all(drho, fluid)
 
     def rates(state: State, nbrs, p, consts: Consts):
