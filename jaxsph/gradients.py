@@ -236,8 +236,8 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
 
 GRADIENT_MODES = ("auto", "reverse", "forward")
 # "auto" takes forward mode up to this many parameters.  Measured (10 k particles x 2 000 steps, c0 and alpha, one
-# process): two tangents 24.7-24.8 s against reverse mode with per-step checkpointing 28.3-28.6 s (peak memory in
-# the README's table: 1.1 against 3.2 GB); each tangent costs about 2 forward runs, so a third would lose.
+# process): two tangents 24.1-25.0 s against reverse mode with per-step checkpointing 24.1-25.9 s (peak memory in
+# the README's table: 1.0 against 3.2 GB); each tangent costs about 2.2 forward runs, so a third would lose.
 FORWARD_MAX_PARAMS = 2
 
 
