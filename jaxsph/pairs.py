@@ -66,8 +66,8 @@ def neighbor_sum(values, mask):
 
 def neighbor_sums(*terms):
     """sum_j sum_t values_t[i, j] over each particle's neighbours, for terms (values_t, mask_t): the terms of one
-    rate go through one reduction.  Separate sums (one per term, then added) made XLA on CPU evaluate each
-    in its own pass over the pairs: the dam break's plain forward run took 15 % longer, its gradient 5-9 %."""
+    rate go through one reduction.  With separate sums (one per term, then added) the dam break's plain forward
+    run took 1.18x as long on CPU, its gradients 1.04-1.07x (200 steps at 10 k particles, in one process)."""
     total = sum(jnp.where(m if v.ndim == 2 else m[..., None], v, 0.0) for v, m in terms)
     return jnp.sum(total, axis=1)
 

@@ -232,3 +232,17 @@ def test_fluid_row_blocks_equal_masked_all_rows(overrides, physics):
     np.testing.assert_allclose(np.asarray(fa.pos), np.asarray(fb.pos), rtol=0, atol=1e-6)
     np.testing.assert_allclose(np.asarray(fa.vel), np.asarray(fb.vel), rtol=0, atol=1e-4)
     assert np.abs(np.asarray(fa.pos) - np.asarray(s0.pos)).max() > 1e-4  # something did move
+
+
+def test_neighbor_sums_is_the_sum_of_each_masked_term():
+    """One reduction over several (values, mask) terms equals the terms summed one by one (numpy), for scalar
+    and vector terms with different masks."""
+    from jaxsph.pairs import neighbor_sums
+    rng = np.random.default_rng(3)
+    a, b, c = rng.normal(size=(7, 5, 2)), rng.normal(size=(7, 5, 2)), rng.normal(size=(7, 5))
+    m1, m2 = rng.random((7, 5)) < 0.6, rng.random((7, 5)) < 0.4
+    got = neighbor_sums((jnp.asarray(a), jnp.asarray(m1)), (jnp.asarray(b), jnp.asarray(m2)))
+    want = (a * m1[..., None]).sum(1) + (b * m2[..., None]).sum(1)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-6, atol=1e-6)
+    got = neighbor_sums((jnp.asarray(c), jnp.asarray(m2)))
+    np.testing.assert_allclose(np.asarray(got), (c * m2).sum(1), rtol=1e-6, atol=1e-6)
