@@ -15,11 +15,18 @@ runs one ``CalibrationConfig`` experiment:
 
 Optimiser (optax): Adam on the log of each fitted constant, learning rate decaying exponentially from
 ``learning_rate`` to ``lr_final``, gradients clipped by ``optax.clip_by_global_norm(clip)``.  A step whose loss or
-gradient is not finite, or whose run raised a fatal flag or overflowed its neighbour list, is skipped: the
-optimiser state and the parameters are left untouched, the iteration is recorded in ``skipped`` and the run
+gradient is not finite, or whose run raised a fatal flag, is skipped: the optimiser state and the parameters
+are left untouched, the iteration is recorded in ``skipped`` and the run
 continues; after ``max_bad_steps`` consecutive bad steps it stops with ``stopped`` naming the reason.  The
 fitted constants are kept inside [``bound_lo``, ``bound_hi``] x their initial value (c0's upper bound also
 sets the fixed time step, so the run stays CFL-stable whatever c0 the optimiser tries).
+
+Neighbour list: differentiable runs cannot grow their list, so it is sized before the fit by plain runs
+(``simulate``, which grows on overflow) at the start and, in the twin, the true constants, with
+``NEIGHBOR_HEADROOM`` x their largest need (30 slots for the default dam break, against 60 for twice the
+initial capacity, the previous sizing: the gradient 1.44x faster at 416 particles in float32).  A run that still overflows
+grows the list by 1.25x, recompiles and is taken again (up to ``MAX_REGROWS`` times; then the step is skipped
+as above); the result records ``neighbor_capacity`` and ``neighbor_regrows``.
 
 The front observable is not max(x) (not smooth) but ``gradients.soft_front``: a log-sum-exp of the fluid x
 with temperature ``front_temperature`` (default dp); the hard max is recorded alongside for the reported
@@ -38,9 +45,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import gradients as G
+from jaxsph import neighbors as nb
 from jaxsph.config import ConfigError, override, setting, to_dict
 
 CONSTANTS = ("c0", "rho0", "gamma", "alpha")
+NEIGHBOR_HEADROOM = 1.2  # x the neighbour slots the probe runs needed (gradients.allocate_neighbors)
+MAX_REGROWS = 4  # neighbour-list regrows (x 1.25 each, one recompilation each) before an overflow skips a step
 EXPERIMENTS = ("twin", "martin_moyce", "buchner")
 MM_A = 0.05715  # Martin & Moyce column width (m)
 BUCHNER_H = 0.6  # Buchner column height (m)
@@ -224,7 +234,11 @@ def make_problem(cfg: CalibrationConfig):
     dp = dcfg.dp
     n_steps = setup.n_steps
     dt = float(setup.params.dt)
-    nbrs = G.allocate_neighbors(setup, 2.0)
+    # sized by plain runs at the start and the true constants (a differentiable run cannot grow its list); a
+    # gradient that overflows it grows the list and is taken again (value_and_grad below)
+    probe_vals = [start] + ([{**start, **true}] if true else [])
+    nbrs_now = [G.allocate_neighbors(setup, NEIGHBOR_HEADROOM, probe_steps=n_steps,
+                                     probe_params=[G.with_theta(setup.params, v) for v in probe_vals])]
     front = G.soft_front(setup, cfg.front_temperature)
     x0 = float(meta["origin"][0])
     fluid = setup.consts.is_fluid
@@ -248,12 +262,24 @@ def make_problem(cfg: CalibrationConfig):
         vals.update(x)
         return vals
 
+    regrows = []  # neighbour capacities after each regrow
+
+    def grow_list():
+        """True when the list was grown (x 1.25), False when MAX_REGROWS is spent."""
+        if len(regrows) >= MAX_REGROWS:
+            return False
+        nbrs_now[0] = nb.grow(nb.make(setup.model.spec), setup.state0.pos, setup.model.spec, nbrs_now[0], 1.25)
+        regrows.append(int(nbrs_now[0].max_occupancy))
+        return True
+
     def simulate_obs(vals):
         th = {k: jnp.asarray(v, fdtype) for k, v in vals.items()}
-        loss = G.make_loss(setup, n_steps, lambda o, s: jnp.zeros(()), observe, nbrs=nbrs,
-                           checkpoint="none", with_aux=True)
-        _, (obs, health, ovf) = jax.jit(loss)(th)
-        return jax.device_get(obs), health, bool(ovf)
+        while True:
+            loss = G.make_loss(setup, n_steps, lambda o, s: jnp.zeros(()), observe, nbrs=nbrs_now[0],
+                               checkpoint="none", with_aux=True)
+            _, (obs, health, ovf) = jax.jit(loss)(th)
+            if not bool(ovf) or not grow_list():
+                return jax.device_get(obs), health, bool(ovf)
 
     # ------------------------------------------------------------------ observations and the loss of each case
     if cfg.experiment == "twin":
@@ -333,23 +359,29 @@ def make_problem(cfg: CalibrationConfig):
         obs_t, obs_ref = Tr, {"Buchner P": Pr}
 
     mode = G.gradient_mode(cfg.gradient, len(names))
-    loss = G.make_loss(setup, n_steps, loss_of_obs, observe, nbrs=nbrs,
-                       checkpoint="none" if mode == "forward" else cfg.checkpoint, truncate=cfg.truncate,
-                       with_aux=True)
     fixed = {k: jnp.asarray(v, fdtype) for k, v in start.items() if k not in names}
-    vg = jax.jit(G.value_and_grad(lambda th: loss({**fixed, **th}), mode=mode, has_aux=True))
+
+    compiled = {}  # neighbour capacity -> the jitted gradient on that list
+
+    def gradient_fn():
+        key = int(nbrs_now[0].max_occupancy)
+        if key not in compiled:
+            loss = G.make_loss(setup, n_steps, loss_of_obs, observe, nbrs=nbrs_now[0],
+                               checkpoint="none" if mode == "forward" else cfg.checkpoint, truncate=cfg.truncate,
+                               with_aux=True)
+            compiled.clear()
+            compiled[key] = jax.jit(G.value_and_grad(lambda th: loss({**fixed, **th}), mode=mode, has_aux=True))
+        return compiled[key]
 
     def value_and_grad(x):
+        """(loss, gradient, ok); a run that overflows the neighbour list grows it and is taken again."""
         th = {k: jnp.asarray(v, fdtype) for k, v in params_of(x).items() if k in names}
-        (val, (_, health, ovf)), g = vg(th)
+        while True:
+            (val, (_, health, ovf)), g = gradient_fn()(th)
+            if not bool(ovf) or not grow_list():
+                break
         ok = int(health.step) < 0 and not bool(ovf)
         return float(val), {k: float(g[k]) for k in x}, ok
-
-    def loss_value(x):
-        th = {k: jnp.asarray(v, fdtype) for k, v in params_of(x).items()}
-        return float(loss_jit(th)[0])
-
-    loss_jit = jax.jit(loss)
     from types import SimpleNamespace
     return SimpleNamespace(**{k: v for k, v in locals().items() if k not in ("SimpleNamespace",)})
 
@@ -422,6 +454,8 @@ def calibrate(cfg: CalibrationConfig, progress: bool = True) -> dict:
         series = {"T_ref": obs_t.tolist(), "P_ref": obs_ref["Buchner P"].tolist(), "T": Tsim[::k].tolist(),
                   "initial_P": pser(init_obs), "fitted_P": pser(fitted_obs), "usual_P": pser(usual_obs)}
     out["series"] = series
+    out["neighbor_capacity"] = int(P.nbrs_now[0].max_occupancy)
+    out["neighbor_regrows"] = list(P.regrows)
     out["wall_time_s"] = time.perf_counter() - t0
     return out
 

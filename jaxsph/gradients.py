@@ -34,6 +34,7 @@ study ``studies/calibrate_eos.py memory`` writes the table ``studies/results/gra
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Optional
 
 import jax
@@ -50,10 +51,20 @@ from jaxsph.sph.state import State
 
 # ----------------------------------------------------------------------------------------------- set-up pieces
 
-def allocate_neighbors(setup, headroom: float = 1.5, state0=None):
-    """Host-side neighbour list for ``setup`` with ``headroom`` x the initial per-particle capacity."""
+def allocate_neighbors(setup, headroom: float = 1.5, state0=None, probe_steps: int = 0, probe_params=None):
+    """Host-side neighbour list for ``setup`` with ``headroom`` x the initial per-particle capacity, or, with
+    ``probe_steps``, ``headroom`` x the largest capacity that plain runs of that many steps needed (``simulate``,
+    which grows its list on overflow; one run per SPHParams in ``probe_params``, default the setup's).  A
+    differentiable run cannot grow its list, and every slot costs time: the 2 000-step, 10 k-particle dam break
+    needs 36 slots (30 at the start), a 1 703-step 416-particle one 30, where twice the initial capacity is 60."""
     fn = nb.make(setup.model.spec)
-    pos = setup.state0.pos if state0 is None else state0.pos
+    start = setup.state0 if state0 is None else state0
+    pos = start.pos
+    if probe_steps:
+        from jaxsph.run import simulate
+        need = max(simulate(setup.model, p, start, setup.consts, int(probe_steps), progress=False).capacity
+                   for p in (probe_params or [setup.params]))
+        return nb.allocate(fn, pos, setup.model.spec, capacity=min(int(math.ceil(headroom * need)), pos.shape[0] - 1))
     nbrs = nb.allocate(fn, pos, setup.model.spec)
     if headroom > 1.0:
         nbrs = nb.grow(fn, pos, setup.model.spec, nbrs, factor=headroom)

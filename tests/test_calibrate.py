@@ -76,3 +76,17 @@ def test_forward_and_reverse_gradients_give_the_same_descent():
     np.testing.assert_allclose(runs["forward"]["loss_history"], runs["reverse"]["loss_history"], rtol=1e-9)
     for k in ("c0", "alpha"):
         assert runs["forward"]["recovered"][k] == pytest.approx(runs["reverse"]["recovered"][k], rel=1e-9)
+
+
+def test_an_overflowing_neighbour_list_is_grown_and_the_run_taken_again(monkeypatch):
+    """A list sized too small (0.6 x what the probe runs needed) overflows: the calibration grows it, recompiles
+    and repeats the run, so no iteration is skipped and the descent equals the one on a list that fits."""
+    import jaxsph.calibrate as C
+    cfg = {"iterations": 2, "t_end": 0.01, "dtype": "float64", "init_c0": 21.0, "init_alpha": 0.05}
+    fits = calibrate_eos(cfg, progress=False)
+    monkeypatch.setattr(C, "NEIGHBOR_HEADROOM", 0.6)
+    grown = calibrate_eos(cfg, progress=False)
+    assert fits["neighbor_regrows"] == [] and grown["neighbor_regrows"], (fits["neighbor_regrows"],
+                                                                        grown["neighbor_regrows"])
+    assert grown["skipped"] == [] and fits["skipped"] == []
+    np.testing.assert_allclose(grown["loss_history"], fits["loss_history"], rtol=1e-9)
