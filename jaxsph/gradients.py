@@ -229,7 +229,8 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
               memory_budget_gb: Optional[float] = None):
     """loss(theta: dict) for one problem: theta holds SPHParams fields and/or "height" (m); the start is
     ``initial_state`` at that height and EOS.  ``loss_of_obs(obs, state) -> scalar``.  With ``with_aux`` the
-    closure returns (loss, (obs, health, overflow)) (for ``has_aux=True``)."""
+    closure returns (loss, (obs, health, overflow)) (for ``has_aux=True``); without it, a run that overflowed
+    its neighbour list (``nbrs`` too small for the run: neighbours were dropped) returns a NaN loss."""
     nbrs = allocate_neighbors(setup) if nbrs is None else nbrs
     base = setup.params if base_params is None else base_params
 
@@ -239,9 +240,10 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
         s, obs, health, nb_ = run(setup, p, s0, nbrs, n_steps, observe, checkpoint, chunk, truncate,
                                   memory_budget_gb)
         val = loss_of_obs(obs, s)
+        overflow = jnp.any(nb_.did_buffer_overflow)
         if with_aux:
-            return val, (obs, health, jnp.any(nb_.did_buffer_overflow))
-        return val
+            return val, (obs, health, overflow)
+        return jnp.where(overflow, jnp.nan, val)  # neighbours were dropped: the value would be wrong
     return loss
 
 

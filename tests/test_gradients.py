@@ -11,6 +11,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from jaxsph import gradients as G  # noqa: E402
+from jaxsph import neighbors as nb  # noqa: E402
 from jaxsph.config import override  # noqa: E402
 from jaxsph.scenes import dam_break  # noqa: E402
 
@@ -173,3 +174,15 @@ def test_auto_checkpoint_picks_the_fastest_option_that_fits(problem):
     assert pick(costs["none"]["bytes"]) == "none"
     assert pick(costs["none"]["bytes"] - 1) == "step"
     assert pick(costs["step"]["bytes"] - 1) == "nested"
+
+
+def test_an_overflowed_list_gives_a_nan_loss_not_a_wrong_one(problem):
+    """A list too small for the run drops neighbours: without aux the loss is NaN; with aux the flag is set."""
+    s, observe, _, loss_of_obs, theta = problem
+    small = nb.allocate(nb.make(s.model.spec), s.state0.pos, s.model.spec, capacity=6)
+    loss = G.make_loss(s, 20, loss_of_obs, observe, nbrs=small)
+    assert np.isnan(float(jax.jit(loss)(theta)))
+    val, (_, _, overflow) = jax.jit(G.make_loss(s, 20, loss_of_obs, observe, nbrs=small, with_aux=True))(theta)
+    assert bool(overflow) and np.isfinite(float(val))
+    fits = G.make_loss(s, 20, loss_of_obs, observe, nbrs=G.allocate_neighbors(s, 1.5))
+    assert np.isfinite(float(jax.jit(fits)(theta)))
