@@ -236,9 +236,17 @@ def make_problem(cfg: CalibrationConfig):
     dt = float(setup.params.dt)
     # sized by plain runs at the start and the true constants (a differentiable run cannot grow its list); a
     # gradient that overflows it grows the list and is taken again (value_and_grad below)
-    probe_vals = [start] + ([{**start, **true}] if true else [])
-    nbrs_now = [G.allocate_neighbors(setup, NEIGHBOR_HEADROOM, probe_steps=n_steps,
-                                     probe_params=[G.with_theta(setup.params, v) for v in probe_vals])]
+    from jaxsph.flags import SimulationError
+    probe_vals = {"start": start, **({"true": {**start, **true}} if true else {})}
+    lists = []
+    for which, vals in probe_vals.items():
+        try:
+            lists.append(G.allocate_neighbors(setup, NEIGHBOR_HEADROOM, probe_steps=n_steps,
+                                              probe_params=[G.with_theta(setup.params, vals)]))
+        except SimulationError as e:
+            raise RuntimeError(f"calibrate: the plain run at the {which} constants, which sizes the neighbour "
+                               f"list, failed: {e}") from None
+    nbrs_now = [max(lists, key=lambda n: n.max_occupancy)]
     front = G.soft_front(setup, cfg.front_temperature)
     x0 = float(meta["origin"][0])
     fluid = setup.consts.is_fluid

@@ -90,3 +90,10 @@ def test_an_overflowing_neighbour_list_is_grown_and_the_run_taken_again(monkeypa
                                                                         grown["neighbor_regrows"])
     assert grown["skipped"] == [] and fits["skipped"] == []
     np.testing.assert_allclose(grown["loss_history"], fits["loss_history"], rtol=1e-9)
+
+
+def test_a_start_whose_plain_run_fails_is_named_before_the_fit():
+    """c0 = 0.3 m/s compresses the column past the density range: the probe run that sizes the neighbour
+    list stops, and the error names the start constants and the flag."""
+    with pytest.raises(RuntimeError, match="start constants.*density outside the allowed range"):
+        calibrate_eos({"iterations": 1, "t_end": 0.05, "dtype": "float32", "init_c0": 0.3}, progress=False)
