@@ -23,8 +23,8 @@ sets the fixed time step, so the run stays CFL-stable whatever c0 the optimiser 
 
 Neighbour list: differentiable runs cannot grow their list, so it is sized before the fit by plain runs
 (``simulate``, which grows on overflow) at the start and, in the twin, the true constants, with
-``NEIGHBOR_HEADROOM`` x their largest need (30 slots for the default dam break, against 60 for twice the
-initial capacity, the previous sizing: the gradient 1.44x faster at 416 particles in float32).  A run that still overflows
+``NEIGHBOR_HEADROOM`` x their largest need.  The default twin's runs need 30 slots and get 36; twice the initial
+capacity, the previous sizing, gave 60, and the gradient took 0.25 against 0.16 s.  A run that still overflows
 grows the list by 1.25x, recompiles and is taken again (up to ``MAX_REGROWS`` times; then the step is skipped
 as above); the result records ``neighbor_capacity`` and ``neighbor_regrows``.
 
@@ -247,6 +247,7 @@ def make_problem(cfg: CalibrationConfig):
             raise RuntimeError(f"calibrate: the plain run at the {which} constants, which sizes the neighbour "
                                f"list, failed: {e}") from None
     nbrs_now = [max(lists, key=lambda n: n.max_occupancy)]
+    nbr_fn = nb.make(setup.model.spec)
     front = G.soft_front(setup, cfg.front_temperature)
     x0 = float(meta["origin"][0])
     fluid = setup.consts.is_fluid
@@ -276,7 +277,7 @@ def make_problem(cfg: CalibrationConfig):
         """True when the list was grown (x 1.25), False when MAX_REGROWS is spent."""
         if len(regrows) >= MAX_REGROWS:
             return False
-        nbrs_now[0] = nb.grow(nb.make(setup.model.spec), setup.state0.pos, setup.model.spec, nbrs_now[0], 1.25)
+        nbrs_now[0] = nb.grow(nbr_fn, setup.state0.pos, setup.model.spec, nbrs_now[0], 1.25)
         regrows.append(int(nbrs_now[0].max_occupancy))
         return True
 
