@@ -230,7 +230,8 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
     """loss(theta: dict) for one problem: theta holds SPHParams fields and/or "height" (m); the start is
     ``initial_state`` at that height and EOS.  ``loss_of_obs(obs, state) -> scalar``.  With ``with_aux`` the
     closure returns (loss, (obs, health, overflow)) (for ``has_aux=True``); without it, a run that overflowed
-    its neighbour list (``nbrs`` too small for the run: neighbours were dropped) returns a NaN loss."""
+    its neighbour list (``nbrs`` too small for the run: neighbours were dropped) returns a NaN loss, and its
+    derivatives are NaN too."""
     nbrs = allocate_neighbors(setup) if nbrs is None else nbrs
     base = setup.params if base_params is None else base_params
 
@@ -243,7 +244,7 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
         overflow = jnp.any(nb_.did_buffer_overflow)
         if with_aux:
             return val, (obs, health, overflow)
-        return jnp.where(overflow, jnp.nan, val)  # neighbours were dropped: the value would be wrong
+        return jnp.where(overflow, jnp.nan, 1.0).astype(val.dtype) * val  # neighbours dropped: NaN value and gradient
     return loss
 
 

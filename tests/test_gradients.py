@@ -177,11 +177,14 @@ def test_auto_checkpoint_picks_the_fastest_option_that_fits(problem):
 
 
 def test_an_overflowed_list_gives_a_nan_loss_not_a_wrong_one(problem):
-    """A list too small for the run drops neighbours: without aux the loss is NaN; with aux the flag is set."""
+    """A list too small for the run drops neighbours: without aux the loss and its gradient are NaN; with aux the
+    flag is set."""
     s, observe, _, loss_of_obs, theta = problem
     small = nb.allocate(nb.make(s.model.spec), s.state0.pos, s.model.spec, capacity=6)
     loss = G.make_loss(s, 20, loss_of_obs, observe, nbrs=small)
     assert np.isnan(float(jax.jit(loss)(theta)))
+    g = jax.jit(jax.grad(loss))(theta)
+    assert all(np.isnan(float(v)) for v in g.values()), g
     val, (_, _, overflow) = jax.jit(G.make_loss(s, 20, loss_of_obs, observe, nbrs=small, with_aux=True))(theta)
     assert bool(overflow) and np.isfinite(float(val))
     fits = G.make_loss(s, 20, loss_of_obs, observe, nbrs=G.allocate_neighbors(s, 1.5))
