@@ -241,8 +241,9 @@ def make_problem(cfg: CalibrationConfig):
     lists = []
     for which, vals in probe_vals.items():
         try:
-            lists.append(G.allocate_neighbors(setup, NEIGHBOR_HEADROOM, probe_steps=n_steps,
-                                              probe_params=[G.with_theta(setup.params, vals)]))
+            p = G.with_theta(setup.params, vals)  # the start of make_loss: hydrostatic at these constants
+            lists.append(G.allocate_neighbors(setup, NEIGHBOR_HEADROOM, state0=G.initial_state(setup, p),
+                                              probe_steps=n_steps, probe_params=[p]))
         except SimulationError as e:
             raise RuntimeError(f"calibrate: the plain run at the {which} constants, which sizes the neighbour "
                                f"list, failed: {e}") from None

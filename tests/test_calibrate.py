@@ -97,3 +97,10 @@ def test_a_start_whose_plain_run_fails_is_named_before_the_fit():
     list stops, and the error names the start constants and the flag."""
     with pytest.raises(RuntimeError, match="start constants.*density outside the allowed range"):
         calibrate_eos({"iterations": 1, "t_end": 0.05, "dtype": "float32", "init_c0": 0.3}, progress=False)
+
+
+def test_fitting_rho0_probes_from_the_start_at_the_fitted_density():
+    """The probe runs start where the fit's runs start (hydrostatic at the probed rho0): a start 40 % off in
+    rho0 is not flagged as a density out of range at step 0."""
+    res = calibrate_eos({"iterations": 1, "t_end": 0.01, "dtype": "float32", "fit": "c0,rho0"}, progress=False)
+    assert res["initial_rel_error"]["rho0"] > 0.3 and res["skipped"] == [] and res["neighbor_regrows"] == []
