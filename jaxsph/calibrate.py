@@ -368,7 +368,7 @@ def make_problem(cfg: CalibrationConfig):
                         pressure_rel_rms=float(np.sqrt(np.mean((pr - Pr) ** 2)) / np.sqrt(np.mean(Pr ** 2))))
         obs_t, obs_ref = Tr, {"Buchner P": Pr}
 
-    mode = G.gradient_mode(cfg.gradient, len(names))
+    mode = G.gradient_mode(cfg.gradient, len(names), int(setup.state0.pos.shape[0]))
     fixed = {k: jnp.asarray(v, fdtype) for k, v in start.items() if k not in names}
 
     compiled = {}  # neighbour capacity -> the jitted gradient on that list
@@ -408,7 +408,7 @@ def calibrate(cfg: CalibrationConfig, progress: bool = True) -> dict:
     t0 = time.perf_counter()
     if progress:
         print(f"calibrate {cfg.experiment}: fit {', '.join(names)}; {int(setup.state0.pos.shape[0])} particles, "
-              f"{n_steps} steps of dt = {dt:.3g} s, gradient {G.gradient_mode(cfg.gradient, len(names))}, "
+              f"{n_steps} steps of dt = {dt:.3g} s, gradient {P.mode}, "
               f"checkpoint {cfg.checkpoint}", flush=True)
     hist = fit_adam(value_and_grad, {k: start[k] for k in names}, cfg.iterations, cfg.learning_rate,
                     cfg.lr_final, cfg.clip, lower, upper, cfg.max_bad_steps, progress)
@@ -417,7 +417,7 @@ def calibrate(cfg: CalibrationConfig, progress: bool = True) -> dict:
     init_obs, _, _ = simulate_obs(params_of({k: start[k] for k in names}))
 
     out = dict(experiment=cfg.experiment, fit=list(names), config=to_dict(cfg),
-               gradient=G.gradient_mode(cfg.gradient, len(names)),
+               gradient=P.mode,
                true={k: true[k] for k in names} if true else None,
                initial={k: start[k] for k in names}, recovered={k: recovered[k] for k in names},
                fixed={k: start[k] for k in CONSTANTS if k not in names},

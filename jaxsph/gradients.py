@@ -253,26 +253,36 @@ GRADIENT_MODES = ("auto", "reverse", "forward")
 # process): two tangents 24.1-25.0 s against reverse mode with per-step checkpointing 24.1-25.9 s (peak memory in
 # the README's table: 1.0 against 3.2 GB); each tangent costs about 2.2 forward runs, so a third would lose.
 FORWARD_MAX_PARAMS = 2
+# Small scenes: reverse mode's per-step overhead dominates, so forward mode wins for more parameters.  Measured (dam
+# break, four EOS constants, fastest of 2-3): 416 particles (float64, calibration twin) 0.29 vs 0.89 s, 1 040 (500
+# steps, float32) 0.81 vs 1.39 s, 3 056 (500 steps) 2.23 vs 1.71 s: "auto" takes forward mode up to
+# SMALL_FORWARD_MAX_PARAMS parameters at up to SMALL_PARTICLES particles.
+SMALL_PARTICLES = 2_000
+SMALL_FORWARD_MAX_PARAMS = 4
 
 
-def gradient_mode(mode: str, n_params: int) -> str:
-    """"reverse" or "forward" for ``mode`` in GRADIENT_MODES and ``n_params`` scalar parameters."""
+def gradient_mode(mode: str, n_params: int, n_particles: Optional[int] = None) -> str:
+    """"reverse" or "forward" for ``mode`` in GRADIENT_MODES, ``n_params`` scalar parameters and (if known) a
+    scene of ``n_particles`` particles."""
     if mode not in GRADIENT_MODES:
         raise ValueError(f"gradient: unknown '{mode}', allowed: {', '.join(GRADIENT_MODES)}")
     if mode == "auto":
-        return "forward" if n_params <= FORWARD_MAX_PARAMS else "reverse"
+        small = n_particles is not None and n_particles <= SMALL_PARTICLES
+        return "forward" if n_params <= (SMALL_FORWARD_MAX_PARAMS if small else FORWARD_MAX_PARAMS) else "reverse"
     return mode
 
 
-def value_and_grad(f: Callable, mode: str = "auto", has_aux: bool = False) -> Callable:
+def value_and_grad(f: Callable, mode: str = "auto", has_aux: bool = False,
+                   n_particles: Optional[int] = None) -> Callable:
     """Like ``jax.value_and_grad(f, has_aux=has_aux)`` for f(theta: pytree of arrays) -> scalar, with the
     derivative taken in ``mode``: "reverse", "forward" (d f / d theta_k = jvp of f along the k-th unit vector,
-    all k in one vmap) or "auto" (forward up to ``FORWARD_MAX_PARAMS`` scalars)."""
+    all k in one vmap) or "auto" (``gradient_mode``: forward up to ``FORWARD_MAX_PARAMS`` scalars, or
+    ``SMALL_FORWARD_MAX_PARAMS`` for a scene of at most ``SMALL_PARTICLES`` ``n_particles``)."""
     from jax.flatten_util import ravel_pytree
 
     def vg(theta):
         flat, unravel = ravel_pytree(theta)
-        if gradient_mode(mode, flat.size) == "reverse":
+        if gradient_mode(mode, flat.size, n_particles) == "reverse":
             return jax.value_and_grad(f, has_aux=has_aux)(theta)
 
         def f_flat(x):

@@ -62,6 +62,8 @@ def test_ad_matches_central_fd(problem):
     loss_fwd = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint="none", with_aux=True)
     (vf, (obs_f, health_f, _)), gf = jax.jit(G.value_and_grad(loss_fwd, mode="forward", has_aux=True))(theta)
     assert G.gradient_mode("auto", 2) == "forward" and G.gradient_mode("auto", len(theta)) == "reverse"
+    assert G.gradient_mode("auto", 4, 416) == "forward" and G.gradient_mode("auto", 5, 416) == "reverse"
+    assert G.gradient_mode("auto", 3, 3056) == "reverse" and G.gradient_mode("auto", 2, 3056) == "forward"
     assert float(vf) == pytest.approx(float(val), rel=1e-12) and int(health_f.step) < 0
     np.testing.assert_allclose(np.asarray(obs_f["front"]), np.asarray(obs["front"]), rtol=1e-12)
     for k in theta:
