@@ -253,7 +253,7 @@ GRADIENT_MODES = ("auto", "reverse", "forward")
 # process): two tangents 24.1-25.0 s against reverse mode with per-step checkpointing 24.1-25.9 s (peak memory in
 # the README's table: 1.0 against 3.2 GB); each tangent costs about 2.2 forward runs, so a third would lose.
 FORWARD_MAX_PARAMS = 2
-# Small scenes: reverse mode's per-step overhead dominates, so forward mode wins for more parameters.  Measured (dam
+# Small scenes: forward mode measured faster for more parameters (the cause was not measured apart; dam
 # break, four EOS constants, fastest of 2-3): 416 particles (float64, calibration twin) 0.29 vs 0.89 s, 1 040 (500
 # steps, float32) 0.81 vs 1.39 s, 3 056 (500 steps) 2.23 vs 1.71 s: "auto" takes forward mode up to
 # SMALL_FORWARD_MAX_PARAMS parameters at up to SMALL_PARTICLES particles.
