@@ -89,7 +89,8 @@ class CalibrationConfig:
                               lo_open=False)
     front_temperature: Optional[float] = setting(None, "m", 0.0, None, "soft-max front temperature (auto: dp)")
     gradient: str = setting("auto", choices=G.GRADIENT_MODES,
-                            doc="auto: forward mode (a jvp) for one fitted constant, else reverse mode")
+                            doc="auto: forward mode (one jvp per constant) for up to 2 fitted constants, up to 4 at "
+                                "<= 2 000 particles (gradients.gradient_mode), else reverse mode")
     checkpoint: str = setting("auto", choices=G.CHECKPOINTS, doc="reverse-mode memory option")
     truncate: Optional[int] = setting(None, "steps", 0, None, "truncate the backward pass after K steps")
     dtype: str = setting("float64", choices=("float32", "float64"), doc="floating point precision")
