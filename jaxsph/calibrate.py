@@ -283,12 +283,16 @@ def make_problem(cfg: CalibrationConfig):
         regrows.append(int(nbrs_now[0].max_occupancy))
         return True
 
+    observed = {}  # neighbour capacity -> the jitted observation run on that list (compiled once)
+
     def simulate_obs(vals):
         th = {k: jnp.asarray(v, fdtype) for k, v in vals.items()}
         while True:
-            loss = G.make_loss(setup, n_steps, lambda o, s: jnp.zeros(()), observe, nbrs=nbrs_now[0],
-                               checkpoint="none", with_aux=True)
-            _, (obs, health, ovf) = jax.jit(loss)(th)
+            key = int(nbrs_now[0].max_occupancy)
+            if key not in observed:
+                observed[key] = jax.jit(G.make_loss(setup, n_steps, lambda o, s: jnp.zeros(()), observe,
+                                                    nbrs=nbrs_now[0], checkpoint="none", with_aux=True))
+            _, (obs, health, ovf) = observed[key](th)
             if not bool(ovf) or not grow_list():
                 return jax.device_get(obs), health, bool(ovf)
 

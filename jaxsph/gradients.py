@@ -24,9 +24,10 @@ Building blocks (all pure, so ``jax.grad``, ``jax.value_and_grad``, ``jax.jvp`` 
 - ``make_loss(...)``: a loss(theta) closure over one problem, for grad / jvp / vmap.
 - ``value_and_grad(loss, mode, has_aux)``: the gradient by reverse mode (``jax.value_and_grad``) or by forward
   mode (one ``jax.jvp`` per parameter, all tangents in one ``vmap``, the primal computed once).  Forward mode
-  stores nothing per step (memory of a plain run, no checkpointing needed) but costs ~2 forward runs per
-  parameter; "auto" takes forward mode up to ``FORWARD_MAX_PARAMS`` parameters.  Both give the
-  derivative of the same function (truncation's ``stop_gradient`` included).
+  stores nothing per step (memory of a plain run, no checkpointing needed) but costs ~2.2 forward runs per
+  parameter; "auto" takes forward mode up to ``FORWARD_MAX_PARAMS`` parameters (``SMALL_FORWARD_MAX_PARAMS``
+  in small scenes, ``gradient_mode``).  Both give the derivative of the same function (truncation's
+  ``stop_gradient`` included).
 
 Memory (``python -m jaxsph.gradients memory --checkpoint step ...`` measures one option in its own process; the
 study ``studies/calibrate_eos.py memory`` writes the table ``studies/results/gradient_memory.json``).
@@ -251,7 +252,8 @@ def make_loss(setup, n_steps: int, loss_of_obs: Callable, observe: Callable, nbr
 GRADIENT_MODES = ("auto", "reverse", "forward")
 # "auto" takes forward mode up to this many parameters.  Measured (10 k particles x 2 000 steps, c0 and alpha, one
 # process): two tangents 24.1-25.0 s against reverse mode with per-step checkpointing 24.1-25.9 s (peak memory in
-# the README's table: 1.0 against 3.2 GB); each tangent costs about 2.2 forward runs, so a third would lose.
+# the README's table: 1.0 against 3.2 GB); each tangent costs about 2.2 forward runs, so at this size a third
+# would lose (3 constants, 300 steps: forward mode 4.45 s, reverse 3.01 s).
 FORWARD_MAX_PARAMS = 2
 # Small scenes: forward mode measured faster for more parameters (the cause was not measured apart; dam
 # break, four EOS constants, fastest of 2-3): 416 particles (float64, calibration twin) 0.29 vs 0.89 s, 1 040 (500

@@ -140,8 +140,8 @@ def rollout(model, params, state0, consts, nbrs0, n_steps: int, observe: Optiona
     rematerialises blocks of ``chunk`` steps (one carry per block and one block's residuals: one
     recomputation, like "step", with memory ~ 2 sqrt(n carry residual)); "nested" rematerialises chunks of
     ~sqrt(n) steps and each step inside (two recomputations, least memory); "auto" picks the fastest that fits
-    ``memory_budget_gb`` (``choose_checkpoint``).  The checkpointed options carry the neighbour ids as int16 (N < 32767): they are
-    most of a stored carry.
+    ``memory_budget_gb`` (``choose_checkpoint``).  The checkpointed options carry the neighbour ids as int16
+    (N < 32767): they are most of a stored carry.
     """
     if checkpoint == "auto":  # under vmap the estimate is per member: pass memory_budget_gb = budget / batch
         checkpoint, auto_chunk, _ = choose_checkpoint(model, params, state0, consts, nbrs0, n_steps, observe,
