@@ -7,6 +7,8 @@ import os as _os
 if not _os.environ.get("JAXSPH_NO_XLA_FLAGS") and "ynn_fusion" not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_experimental_ynn_fusion_type=").strip()
 
+import jax
+
 from jaxsph.flags import Flag, SimulationError  # noqa: E402
 from jaxsph.params import SPHParams  # noqa: E402
 
@@ -15,7 +17,6 @@ __version__ = "0.1.0"
 
 def enable_x64(on: bool = True):
     """Switch JAX to float64 (validation and gradient checks); call before building arrays."""
-    import jax
     jax.config.update("jax_enable_x64", on)
 
 

@@ -8,13 +8,29 @@ exits with code 2 and one line naming the field and what is allowed, and writes 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 import time
-import tomllib
 from pathlib import Path
 
-from jaxsph.config import ConfigError, parse_sets, to_dict, to_toml
+import tomllib
+
+from jaxsph.apps import dem_validate as dv
+from jaxsph.apps import studies
+from jaxsph.apps import validate as v
+from jaxsph.apps.bench import bench
+from jaxsph.apps.calibrate import calibrate_eos
+from jaxsph.apps.dem_validate import sweep_dem_bounce, validate_dem_impact
+from jaxsph.apps.waterfall_study import run_waterfall, sweep_waterfall
+from jaxsph.config import ConfigError, override, parse_sets, to_dict
+from jaxsph.flags import SimulationError
+from jaxsph.io import animate_particles
+from jaxsph.io.atomic import to_jsonable
+from jaxsph.io.frames import read_frames
+from jaxsph.io.plots import plot_particles
+from jaxsph.run import RunDir, simulate
+from jaxsph.scenes.common import frame_fields
 
 SPH_SCENES = ("hydrostatic", "dam_break", "poiseuille", "waterfall")
 DEM_SCENES = ("dem_impact", "dem_bounce", "dem_pile")
@@ -49,7 +65,6 @@ def _overrides(args) -> dict:
 
 
 def _emit(args, obj):
-    from jaxsph.io.atomic import to_jsonable
     if args.json:
         print(json.dumps(to_jsonable(obj)))
     else:
@@ -57,7 +72,6 @@ def _emit(args, obj):
 
 
 def _sph_module(scene):
-    import importlib
     return importlib.import_module(f"jaxsph.scenes.{scene}")
 
 
@@ -68,7 +82,6 @@ def _config_class(mod):
 
 def resolve_config(scene, overrides):
     """The scene's config with overrides applied (validated): raises ConfigError."""
-    from jaxsph.config import override
     mod = _sph_module(scene)
     return mod, override(_config_class(mod)(), overrides)
 
@@ -97,12 +110,10 @@ def cmd_run(args):
         raise ConfigError(f"scene: unknown '{scene}', allowed: {', '.join(SPH_SCENES + DEM_SCENES)}")
     ov = _overrides(args)
     if scene == "waterfall":
-        from jaxsph.waterfall import run_waterfall
         resolve_config(scene, ov)
         return run_waterfall(ov, Path(args.out) if args.out else Path("runs/waterfall"), progress=not args.json,
                              n_frames=args.frames if resume else 22, resume=resume, gif=args.animate)
     if scene in DEM_SCENES:
-        from jaxsph.dem import validate as dv
         mod, cfg = resolve_config(scene, ov)
         if scene == "dem_pile":
             out = Path(args.out) if args.out else Path("runs/dem_pile")
@@ -121,52 +132,33 @@ def cmd_run(args):
 def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False, animate=False):
     """Run an SPH setup with frames for ParaView, a snapshot PNG and summary.json in ``out``; ``animate``: also
     ``animation.gif`` of the frames (particles coloured by speed; after a resume, of all frames on disk)."""
-    from jaxsph.io.atomic import atomic_write_text, write_json
-    from jaxsph.io.frames import FrameWriter
-    from jaxsph.io.plots import plot_particles
-    from jaxsph.run import simulate
-    from jaxsph.scenes.common import frame_fields
-    import numpy as np
-    out.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        atomic_write_text(out / "config.toml", f"# scene: {scene}\n" + to_toml(cfg))
-        write_json(out / "run.json", {"scene": scene, "frames": frames})
     every = max(1, setup.n_steps // max(frames, 1)) if frames else 0
-    writer = FrameWriter(out, append=resume)
-    res = simulate(setup.model, setup.params, setup.state0, setup.consts, setup.n_steps, frame_every=every,
-                   frame_fields=frame_fields(setup.model.physics), progress=progress,
-                   on_frame=lambda k, fr: None if (resume and k == 0) else writer.write(k, fr[0], fr[1]),
-                   checkpoint_path=out / "checkpoint.npz", resume=resume,
-                   segment_steps=None if every else max(1, setup.n_steps // 20))
-    writer.close(prune=True)
-    from jaxsph.io.atomic import atomic_path
-    with atomic_path(out / "final_state.npz") as tmp:
-        np.savez(tmp, **{k: np.asarray(v) for k, v in res.state._asdict().items() if v is not None})
+    rd = RunDir(out, scene=scene, config=cfg, frames=frames, resume=resume)
+    res = simulate(setup, frames=rd.frames(every, frame_fields(setup.model.physics)), restart=rd.restart(),
+                   progress=progress, segment_steps=None if every else max(1, setup.n_steps // 20))
+    rd.close()
+    rd.write_final_state(res.state)
     last = res.frames[-1][1] if res.frames else None
     if last is not None:
         plot_particles(out / "final.png", last["pos"], last["speed"], f"{scene} t = {res.n_steps * float(setup.params.dt):.3g} s",
                        is_fluid=last["is_fluid"])
     if animate and res.frames:
-        from jaxsph.io import animate_particles
-        from jaxsph.io.frames import read_frames
         series = read_frames(out / "particles.pvd") if resume else res.frames  # resumed: the whole run from disk
         animate_particles(out / "animation.gif", series, title=scene, max_frames=60)
     summary = dict(scene=scene, n_particles=int(setup.state0.pos.shape[0]), n_steps=res.n_steps,
                    dt=float(setup.params.dt), t_end=res.n_steps * float(setup.params.dt),
                    wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s,
                    particle_steps_per_s=setup.state0.pos.shape[0] * res.n_steps / max(res.wall_time_s, 1e-9),
-                   neighbour_capacity=res.capacity, regrows=res.regrows, wall_crossings=int(res.health.crossings),
+                   neighbor_capacity=res.capacity, regrows=res.regrows, wall_crossings=int(res.health.crossings),
                    config=to_dict(cfg), out=str(out))
-    write_json(out / "summary.json", summary)
+    rd.write_summary(summary)
     return summary
 
 
 def cmd_validate(args):
-    from jaxsph import validate as v
     cases = dict(v.CASES)
 
     def dem_impact(overrides=None, progress=False):
-        from jaxsph.dem.validate import validate_dem_impact
         return validate_dem_impact(overrides=overrides)
     cases["dem_impact"] = dem_impact
     ov = _overrides(args)
@@ -202,14 +194,12 @@ def cmd_sweep(args):
         _, cfg = resolve_config("waterfall", ov)
         if args.batching == "map" and not args.no_autodiff:
             raise ConfigError("--batching: invalid value 'map' with autodiff, allowed: vmap, auto (or add --no-autodiff)")
-        from jaxsph.waterfall import sweep_waterfall
         return sweep_waterfall(heights, ov, Path(args.out) if args.out else Path("runs/waterfall_sweep"),
                                progress=not args.json, autodiff=not args.no_autodiff, method=args.batching)
     if args.scene == "dem_bounce":
         es = _floats("restitution", args.restitution or "0.1,0.3,0.5,0.7,0.9")
         if any(e > 1 for e in es):
             raise ConfigError(f"--restitution: values must be in (0, 1], got {args.restitution!r}")
-        from jaxsph.dem.validate import sweep_dem_bounce
         return sweep_dem_bounce(es, ov)
     raise ConfigError(f"scene: unknown '{args.scene}' for sweep, allowed: waterfall, dem_bounce")
 
@@ -217,12 +207,10 @@ def cmd_sweep(args):
 def cmd_calibrate(args):
     if args.what != "eos":
         raise ConfigError(f"what: unknown '{args.what}', allowed: eos")
-    from jaxsph.calibrate import calibrate_eos
     return calibrate_eos(_overrides(args), progress=not args.json)
 
 
 def cmd_study(args):
-    from jaxsph import studies
     out = Path(args.out) if args.out else None
     log = (lambda m: None) if args.json else _log
     if args.name == "error-vs-runtime":
@@ -233,7 +221,6 @@ def cmd_study(args):
 
 
 def cmd_bench(args):
-    from jaxsph.bench import bench
     return bench(_overrides(args), quick=args.quick)
 
 
@@ -301,7 +288,6 @@ def main(argv=None):
         print("jaxsph: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # SimulationError and friends: one line, non-zero
-        from jaxsph.flags import SimulationError
         if isinstance(e, SimulationError):
             print(f"jaxsph: {e}", file=sys.stderr)
             return 3

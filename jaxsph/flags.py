@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import enum
 
+import jax.numpy as jnp
+
 
 class Flag(enum.IntFlag):
     NAN = 1
@@ -30,7 +32,6 @@ DESCRIPTION = {
 
 def combine(bad: dict):
     """(int32 bitmask, first offending particle or -1) from {Flag: (N,) bool} masks; traceable."""
-    import jax.numpy as jnp
     flags = jnp.zeros((), jnp.int32)
     first = jnp.full((), -1, jnp.int32)
     for flag, b in bad.items():

@@ -3,7 +3,8 @@
 jax-md facts this module handles (jax-md 0.2.29):
 - ``allocate`` runs on the host only (not under jit/vmap); updates run inside the scanned step.
 - ``did_buffer_overflow`` is a sticky bitmask; on overflow neighbours are dropped silently, so the runner checks
-  it after every chunk and re-runs the chunk with a list grown geometrically (``grow``).
+  it after every chunk and re-runs the chunk with a list grown geometrically (``grow``, x ``GROWTH``);
+  fixed-capacity runs go through ``until_fits``.
 - A box side below 3 (cutoff + skin) disables the cell list (O(N^2)); ``make`` warns.
 - For vmap every member needs the same static capacities: ``allocate_batch`` sizes each member on the host
   and rebuilds all with the worst case; members with bit-identical start positions (a sweep over a material
@@ -21,6 +22,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
+from jaxsph.flags import Flag, SimulationError
+
+# The one growth rule: a list that overflowed is re-allocated with at least GROWTH x its capacity (geometric, so
+# a re-run cannot loop forever), or the fresh allocation's capacity if larger.  Every slot costs ~4 % of an SPH
+# step and counts past the initial 1.25 x allocation are rare (waterfall: max 31 of 32 slots to 0.75 s).
+GROWTH = 1.25
+MAX_REGROWS = 6  # regrows of a fixed-capacity run before it is given up (``until_fits``)
 
 class NeighborSpec(NamedTuple):
     """Static description of a neighbour search: box (m) per axis, cutoff and skin (m), periodicity."""
@@ -63,7 +71,7 @@ def _wall_mask(wall_from):
     return mask
 
 
-def _rebuild_with(fn, pos, template, spec: NeighborSpec, max_occupancy=None, cell_capacity=None):
+def rebuild_with(fn, pos, template, spec: NeighborSpec, max_occupancy=None, cell_capacity=None):
     """A full rebuild of ``template`` at ``pos`` with the given static capacities (forced past the skin test)."""
     occ = template.max_occupancy if max_occupancy is None else int(max_occupancy)
     n = pos.shape[0]
@@ -81,7 +89,7 @@ def allocate(fn, pos, spec: NeighborSpec, extra_capacity: int = 0, capacity: int
     """Allocate on the host; ``capacity`` forces the per-particle slot count (used to test overflow)."""
     nbrs = fn.allocate(pos, extra_capacity=extra_capacity)
     if capacity is not None:
-        nbrs = _rebuild_with(fn, pos, nbrs, spec, max_occupancy=capacity)
+        nbrs = rebuild_with(fn, pos, nbrs, spec, max_occupancy=capacity)
     return nbrs
 
 
@@ -89,7 +97,7 @@ def overflowed(nbrs) -> bool:
     return bool(np.any(np.asarray(nbrs.did_buffer_overflow)))
 
 
-def grow(fn, pos, spec: NeighborSpec, old, factor: float = 2.0):
+def grow(fn, pos, spec: NeighborSpec, old, factor: float = GROWTH):
     """Re-allocate at ``pos`` with at least ``factor`` times the old capacity (geometric growth)."""
     fresh = fn.allocate(pos)
     occ = max(fresh.max_occupancy, int(np.ceil(factor * old.max_occupancy)))
@@ -97,7 +105,7 @@ def grow(fn, pos, spec: NeighborSpec, old, factor: float = 2.0):
     if cell is not None and old.cell_list_capacity is not None:
         cell = max(cell, int(np.ceil(factor * old.cell_list_capacity)))
     occ = min(occ, pos.shape[0] - 1) if pos.shape[0] > 1 else occ
-    return _rebuild_with(fn, pos, fresh, spec, max_occupancy=occ, cell_capacity=cell)
+    return rebuild_with(fn, pos, fresh, spec, max_occupancy=occ, cell_capacity=cell)
 
 
 def _same_start(pos_batch):
@@ -124,12 +132,12 @@ def allocate_batch(fn, pos_batch, spec: NeighborSpec, extra_capacity: int = 0, c
     occ = max(s.max_occupancy for s in singles.values()) if capacity is None else int(capacity)
     cells = [s.cell_list_capacity for s in singles.values() if s.cell_list_capacity is not None]
     cell = max(cells) if cells else None
-    members = {b: _rebuild_with(fn, pos_batch[b], singles[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)
+    members = {b: rebuild_with(fn, pos_batch[b], singles[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)
                for b in uniq}
     return _stack_members(members, first)
 
 
-def grow_batch(fn, pos_batch, spec: NeighborSpec, old, factor: float = 2.0):
+def grow_batch(fn, pos_batch, spec: NeighborSpec, old, factor: float = GROWTH):
     """``grow`` for every member of a stacked batch, then all rebuilt with the worst-case capacities."""
     first = _same_start(pos_batch)
     uniq = sorted(set(first))
@@ -137,6 +145,25 @@ def grow_batch(fn, pos_batch, spec: NeighborSpec, old, factor: float = 2.0):
     occ = max(m.max_occupancy for m in members.values())
     cells = [m.cell_list_capacity for m in members.values() if m.cell_list_capacity is not None]
     cell = max(cells) if cells else None
-    members = {b: _rebuild_with(fn, pos_batch[b], members[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)
+    members = {b: rebuild_with(fn, pos_batch[b], members[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)
                for b in uniq}
     return _stack_members(members, first)
+
+
+def until_fits(attempt, nbrs, regrow, *, max_regrows: int = MAX_REGROWS, on_regrow=None, n_steps: int = -1):
+    """The one overflow-and-regrow loop of every fixed-capacity run (a jitted ``rollout``, a batched sweep, a
+    calibration gradient): ``out, overflowed = attempt(nbrs)``; while it overflowed (jax-md dropped neighbours,
+    so ``out`` is invalid) ``nbrs = regrow(nbrs)`` (``grow`` / ``grow_batch``: x ``GROWTH``) and try again.
+
+    Returns (out, nbrs, regrows).  After ``max_regrows`` regrows that still overflow, raises
+    ``SimulationError(NEIGHBOR_OVERFLOW)`` at step ``n_steps``.  ``on_regrow(nbrs)`` is called after each regrow (e.g. to log)."""
+    for k in range(max_regrows + 1):
+        out, over = attempt(nbrs)
+        if not bool(np.any(np.asarray(over))):
+            return out, nbrs, k
+        if k == max_regrows:
+            break
+        nbrs = regrow(nbrs)
+        if on_regrow is not None:
+            on_regrow(nbrs)
+    raise SimulationError(int(Flag.NEIGHBOR_OVERFLOW), n_steps, float("nan"), -1)

@@ -13,9 +13,14 @@ it as the velocity at x_{n+1} (an O(dt) lag, at most |a| dt ~ 1e-3 m/s here).
 
 from __future__ import annotations
 
+from typing import Optional
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxsph import eos
+from jaxsph.kernels import get_kernel
 
 
 def box_weight(pos, rect):
@@ -90,3 +95,40 @@ def elastic_energy(rho, is_fluid, mass, p, kind="tait"):
 
 
 __all__ += ["elastic_energy"]
+
+
+def soft_front(setup, temperature: Optional[float] = None):
+    """Smooth surrogate of the surge front z = max(fluid x) - x0 + dp/2 (m from the back wall):
+    ``T log sum exp(x / T)`` over fluid particles with temperature T (default dp).  It over-estimates the max by
+    at most T log(N_fluid) and by about T log(#particles near the front) in practice; differentiable everywhere."""
+    x0 = float(setup.meta["origin"][0])
+    dp = setup.model.physics.dp
+    T = dp if temperature is None else float(temperature)
+    fluid = setup.consts.is_fluid
+
+    def front(state):
+        x = jnp.where(fluid, state.pos[:, 0], -jnp.inf)
+        return T * jax.nn.logsumexp(x / T) - x0 + 0.5 * dp
+    return front
+
+
+def pressure_probe(setup, points):
+    """SPH-interpolated pressure (Pa) at fixed ``points`` (P, dim) in scene coordinates (m, relative to the
+    tank's inner corner): sum_j W(|x - x_j|) P_j / sum_j W(|x - x_j|) over fluid particles, 0 where no fluid
+    particle is within the kernel support."""
+    ph = setup.model.physics
+    kern = get_kernel(ph.kernel)
+    pts = jnp.asarray(np.asarray(points, float) + np.asarray(setup.meta["origin"])[None, :],
+                      setup.state0.pos.dtype)
+    fluid = setup.consts.is_fluid
+    h, dim = ph.h, ph.dim
+
+    def probe(state, params):
+        rho = state.rho if state.rho is not None else jnp.full(fluid.shape, params.rho0)
+        prs = eos.pressure(ph.eos, rho, params)
+        d = pts[:, None, :] - state.pos[None, :, :]
+        r = jnp.sqrt(jnp.sum(d * d, -1) + 1e-30)
+        w = jnp.where(fluid[None, :], kern.w(r, h, dim), 0.0)
+        ws = jnp.sum(w, 1)
+        return jnp.sum(w * prs[None, :], 1) / jnp.where(ws > 0, ws, 1.0) * (ws > 0)
+    return probe

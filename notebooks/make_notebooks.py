@@ -14,7 +14,7 @@ NOTEBOOKS = {
         ("md", "# Waterfall: mean zone energy against height\nAll heights (and the finite-difference "
                "members) run in ONE vmapped batch; dE/dH comes from autodiff through the whole run."),
         ("code", HEAD),
-        ("code", """from jaxsph.waterfall import sweep_waterfall
+        ("code", """from jaxsph.apps.waterfall_study import sweep_waterfall
 heights = [0.35, 0.55] if SMALL else [0.35, 0.45, 0.55]
 sets = {"dp": "0.05", "t_end": "0.1"} if SMALL else {"dp": "0.0125"}
 res = sweep_waterfall(heights, sets, out_dir=None, progress=not SMALL)
@@ -29,7 +29,7 @@ plt.show()"""),
         ("md", "# Calibrating EOS constants by gradient descent (optax)\nA twin experiment: observations made "
                "with known c0 and alpha, the fit starts 50 % off."),
         ("code", HEAD),
-        ("code", """from jaxsph.calibrate import calibrate_eos
+        ("code", """from jaxsph.apps.calibrate import calibrate_eos
 sets = {"iterations": "3", "t_end": "0.02", "dtype": "float32"} if SMALL else {}
 res = calibrate_eos(sets, progress=not SMALL)
 res["true"], res["initial"], res["recovered"], res["rel_error"]"""),
@@ -40,7 +40,7 @@ plt.show()"""),
     "dem_restitution_sweep.ipynb": [
         ("md", "# DEM: rebound height against restitution, one vmapped batch, with d(rebound)/de"),
         ("code", HEAD),
-        ("code", """from jaxsph.dem.validate import sweep_dem_bounce
+        ("code", """from jaxsph.apps.dem_validate import sweep_dem_bounce
 es = [0.3, 0.7] if SMALL else [0.1, 0.3, 0.5, 0.7, 0.9]
 res = sweep_dem_bounce(es, {})
 {k: res[k] for k in ("restitution", "rebound_ratio", "expected", "d_rebound_d_e_autodiff", "d_rebound_d_e_exact")}"""),
@@ -53,7 +53,7 @@ plt.show()"""),
     "error_vs_runtime.ipynb": [
         ("md", "# Error against run time\nThe hydrostatic tank at several spacings and time-step factors."),
         ("code", HEAD),
-        ("code", """from jaxsph.validate import validate_hydrostatic
+        ("code", """from jaxsph.apps.validate import validate_hydrostatic
 rows = []
 for dp in ([0.05, 0.035] if SMALL else [0.04, 0.028, 0.02, 0.014]):
     for cfl in ([0.25] if SMALL else [0.1, 0.25, 0.4]):

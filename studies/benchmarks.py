@@ -16,7 +16,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from jaxsph.bench import bench  # noqa: E402
+from jaxsph.apps.bench import bench  # noqa: E402
 from jaxsph.io.atomic import write_json  # noqa: E402
 
 if __name__ == "__main__":

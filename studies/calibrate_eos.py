@@ -7,8 +7,8 @@
     python studies/calibrate_eos.py memory [--dp-frac 14 --steps 2000] # -> results/gradient_memory.json
     python studies/calibrate_eos.py variance                           # -> results/calibrate_gradient_variance.json
 
-Settings are ``jaxsph.calibrate.CalibrationConfig`` fields (``--set true_c0=15 --set init_c0=22.5`` ...).
-The memory study runs each checkpoint option in its own process (``python -m jaxsph.gradients memory``) and
+Settings are ``jaxsph.apps.calibrate.CalibrationConfig`` fields (``--set true_c0=15 --set init_c0=22.5`` ...).
+The memory study runs each checkpoint option in its own process (``python -m jaxsph.apps.gradient_bench memory``) and
 reads its peak RSS (resource.getrusage ru_maxrss).
 """
 
@@ -71,7 +71,7 @@ def plots(res: dict, stem: str):
 
 
 def run_experiment(name: str, sets: list, out_stem: str | None = None):
-    from jaxsph.calibrate import calibrate_eos
+    from jaxsph.apps.calibrate import calibrate_eos
     from jaxsph.config import parse_sets
     from jaxsph.io.atomic import write_json
     ov = parse_sets(sets)
@@ -94,8 +94,8 @@ def memory(dp_frac: float, steps: int, options=("forward", "auto", "nested", "st
     from jaxsph.io.atomic import write_json
     rows = []
     for cp in options:
-        mode = ["--gradient", "forward", "--checkpoint", "none"] if cp == "forward" else ["--checkpoint", cp]
-        cmd = [sys.executable, "-m", "jaxsph.gradients", "memory", *mode, "--dp-frac", str(dp_frac),
+        mode = ["--gradient", "forward", "--remat", "none"] if cp == "forward" else ["--remat", cp]
+        cmd = [sys.executable, "-m", "jaxsph.apps.gradient_bench", "memory", *mode, "--dp-frac", str(dp_frac),
                "--steps", str(steps), "--params", params, "--repeats", str(repeats)]
         t0 = time.perf_counter()
         limit = f"ulimit -v {int(mem_limit_gb * 1024 * 1024)}; " if mem_limit_gb else ""
@@ -105,11 +105,11 @@ def memory(dp_frac: float, steps: int, options=("forward", "auto", "nested", "st
             if p.returncode == 0:
                 row = json.loads(p.stdout.strip().splitlines()[-1])
             else:
-                row = dict(checkpoint=cp, failed=True, returncode=p.returncode, stderr_tail=p.stderr[-600:])
+                row = dict(remat=cp, failed=True, returncode=p.returncode, stderr_tail=p.stderr[-600:])
             if cp == "forward":
-                row["checkpoint"] = "forward"
+                row["remat"] = "forward"
         except subprocess.TimeoutExpired:
-            row = dict(checkpoint=cp, failed=True, reason=f"timeout {timeout} s")
+            row = dict(remat=cp, failed=True, reason=f"timeout {timeout} s")
         row["process_wall_s"] = time.perf_counter() - t0
         row["fits_4GB"] = bool(not row.get("failed") and row["peak_rss_mb"] < 4096)
         rows.append(row)
@@ -138,7 +138,7 @@ def variance(horizons=(100, 200, 400, 800), members=6, jitter=0.02, truncate=50,
     cfg = override(dam_break.DamBreakConfig(), {"dp": 0.05715 / dp_frac, "dt": 5e-5})
     s = dam_break.build(cfg)
     nbrs = G.allocate_neighbors(s, 2.0)
-    obs_fn = G.observer(s, probes=[[0.5 * cfg.dp, 0.2 * s.meta["H"]]])
+    obs_fn = dam_break.probe_observer(s, probes=[[0.5 * cfg.dp, 0.2 * s.meta["H"]]])
     rng = np.random.default_rng(0)
     fluid = np.asarray(s.consts.is_fluid)
     noise = jitter * cfg.dp * rng.standard_normal((members,) + s.state0.pos.shape) * fluid[None, :, None]
@@ -150,9 +150,9 @@ def variance(horizons=(100, 200, 400, 800), members=6, jitter=0.02, truncate=50,
 
             def loss(th, dpos, n=n, K=K):
                 p = G.with_theta(s.params, th)
-                s0 = G.initial_state(s, p)
+                s0 = dam_break.column_state(s, p)
                 s0 = State(s0.pos + dpos, s0.vel, s0.rho)
-                _, obs, _, _ = G.run(s, p, s0, nbrs, n, obs_fn, "step", None, K)
+                _, obs, _, _ = G.run(s, p, s0, nbrs, n, obs_fn, remat="step", truncate=K)
                 return jnp.mean(obs["front"]) / s.meta["a"] + jnp.mean(obs["pressure"]) / (1000 * 9.81 * 0.114)
 
             th = {"c0": s.params.c0, "alpha": jnp.asarray(0.1, s.params.c0.dtype)}

@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from jaxsph import studies  # noqa: E402
+from jaxsph.apps import studies  # noqa: E402
 
 if __name__ == "__main__":
     studies.script_main(studies.stability, __doc__, ROOT / "studies" / "results")

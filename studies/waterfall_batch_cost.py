@@ -22,11 +22,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from jaxsph.bench import peak_rss_mb  # noqa: E402
+from jaxsph.apps.bench import peak_rss_mb  # noqa: E402
 from jaxsph.config import parse_sets  # noqa: E402
 from jaxsph.io import write_json  # noqa: E402
-from jaxsph import waterfall  # noqa: E402
+from jaxsph.apps import waterfall_study as waterfall  # noqa: E402
 from jaxsph.run import simulate  # noqa: E402
+from jaxsph.scenes.common import Setup  # noqa: E402
 from jaxsph.scenes.waterfall import Waterfall  # noqa: E402
 
 
@@ -52,8 +53,8 @@ def main(argv=None):
 
     def single(h):  # one plain run, as the main job steps it (the host driver on one member)
         wf = Waterfall(waterfall.make_config(over, height=h))
-        return simulate(wf.model, wf.params(h), wf.initial_state(h), wf.consts, a.steps, wf.observer(),
-                        progress=False).wall_time_s
+        return simulate(Setup(wf.model, wf.params(h), wf.initial_state(h), wf.consts, a.steps, {}),
+                        observe=wf.observer(), progress=False).wall_time_s
     batches = {B: [float(h) for h in np.linspace(a.h0, a.h1, B)] for B in sizes}
     singles = sorted({round(h, 12) for hs in batches.values() for h in hs})
     t_single = {h: [] for h in singles}

@@ -1,6 +1,6 @@
 """Waterfall height study (seed 001, issue 3): mean zone energy vs height H, dE/dH by AD and FD.
 
-Runs, each as ONE jit-compiled batch (jaxsph.waterfall.sweep_waterfall): the paper's heights 0.35/0.45/0.55 m and
+Runs, each as ONE jit-compiled batch (jaxsph.apps.waterfall_study.sweep_waterfall): the paper's heights 0.35/0.45/0.55 m and
 a finer sweep 0.30..0.60 m (default 9 heights), each with its +-fd_step members; optionally the seed-faithful
 setting at the paper heights and the AD-vs-FD agreement against run length.
 
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from jaxsph.io import write_json  # noqa: E402
 from jaxsph.scenes.waterfall import PAPER  # noqa: E402
-from jaxsph.waterfall import ad_vs_fd_vs_length, benchmark_step_rate, sweep_waterfall  # noqa: E402
+from jaxsph.apps.waterfall_study import ad_vs_fd_vs_length, benchmark_step_rate, sweep_waterfall  # noqa: E402
 
 
 def main(argv=None):

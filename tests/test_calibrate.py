@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from jaxsph.calibrate import CalibrationConfig, calibrate_eos, fit_adam
+from jaxsph.apps.calibrate import CalibrationConfig, calibrate_eos, fit_adam
 from jaxsph.config import ConfigError, override
 
 
@@ -81,7 +81,7 @@ def test_forward_and_reverse_gradients_give_the_same_descent():
 def test_an_overflowing_neighbour_list_is_grown_and_the_run_taken_again(monkeypatch):
     """A list sized too small (0.6 x what the probe runs needed) overflows: the calibration grows it, recompiles
     and repeats the run, so no iteration is skipped and the descent equals the one on a list that fits."""
-    import jaxsph.calibrate as C
+    import jaxsph.apps.calibrate as C
     cfg = {"iterations": 2, "t_end": 0.01, "dtype": "float64", "init_c0": 21.0, "init_alpha": 0.05}
     fits = calibrate_eos(cfg, progress=False)
     monkeypatch.setattr(C, "NEIGHBOR_HEADROOM", 0.6)

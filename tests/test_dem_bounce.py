@@ -7,7 +7,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from jaxsph.dem.validate import sweep_dem_bounce  # noqa: E402
+from jaxsph.apps.dem_validate import sweep_dem_bounce  # noqa: E402
 
 ES = [0.3, 0.5, 0.7, 0.9]
 

@@ -10,7 +10,7 @@ import pytest  # noqa: E402
 
 from jaxsph.config import ConfigError, override  # noqa: E402
 from jaxsph.dem import contact as cl  # noqa: E402
-from jaxsph.dem.validate import validate_dem_impact  # noqa: E402
+from jaxsph.apps.dem_validate import validate_dem_impact  # noqa: E402
 from jaxsph.scenes import dem_impact as di  # noqa: E402
 
 ORACLE = {1: (274.1e-6, 10.70e3, 40.34e-6), 2: (49.74e-6, 11.37e3, 732e-6), 3: (8.09e-6, 615.0, 6.11e-6)}

@@ -12,7 +12,7 @@ import pytest
 
 from jaxsph.config import ConfigError, override
 from jaxsph.io.frames import read_frame, read_pvd
-from jaxsph.run import simulate
+from jaxsph.run import Restart, simulate
 from jaxsph.scenes import dem_pile as dp
 
 SMALL = {"n_particles": "200", "t_end": "0.05"}  # 1711 steps; contacts, friction, rolling, one neighbour regrow
@@ -26,7 +26,7 @@ def _setup(**kw):
 
 
 def _run(s, n_steps, **kw):
-    return simulate(s.model, s.params, s.state0, s.consts, n_steps, progress=False, chunk=100, segment_steps=500,
+    return simulate(s._replace(n_steps=n_steps), progress=False, chunk=100, segment_steps=500,
                     capacity=12, **kw)  # 12 slots: no regrow (one compile per call)
 
 
@@ -35,10 +35,10 @@ def test_dem_resume_in_process_is_bit_for_bit(tmp_path):
     assert s.state0.hist is not None and s.state0.omega is not None  # friction: the history is part of the state
     full = _run(s, s.n_steps)
     ck = tmp_path / "ck.npz"
-    _run(s, 1000, checkpoint_path=ck)
+    _run(s, 1000, restart=Restart(path=ck))
     z = np.load(ck)
     assert int(z["k"]) == 1000 and {f"state.{k}" for k in HISTORY} <= set(z.files)
-    resumed = _run(s, s.n_steps, checkpoint_path=ck, resume=True)
+    resumed = _run(s, s.n_steps, restart=Restart(path=ck, resume=True))
     a, b = full.state, resumed.state
     for k in HISTORY:
         x, y = np.asarray(getattr(a, k)), np.asarray(getattr(b, k))
@@ -51,7 +51,7 @@ def test_dem_resume_in_process_is_bit_for_bit(tmp_path):
     # a checkpoint of another run is refused before anything runs
     other = _setup(n_particles="150")
     with pytest.raises(ConfigError, match="does not match"):
-        _run(other, other.n_steps, checkpoint_path=ck, resume=True)
+        _run(other, other.n_steps, restart=Restart(path=ck, resume=True))
 
 
 def _cli(*args):

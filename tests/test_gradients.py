@@ -13,6 +13,7 @@ import pytest  # noqa: E402
 from jaxsph import gradients as G  # noqa: E402
 from jaxsph import neighbors as nb  # noqa: E402
 from jaxsph.config import override  # noqa: E402
+from jaxsph.run import Remat, choose_remat, remat_costs, reverse_memory  # noqa: E402
 from jaxsph.scenes import dam_break  # noqa: E402
 
 N_STEPS = 200
@@ -22,7 +23,7 @@ N_STEPS = 200
 def problem():
     cfg = override(dam_break.DamBreakConfig(), {"dp": 0.05715 / 8, "dtype": "float64"})
     s = dam_break.build(cfg)
-    observe = G.observer(s, probes=[[0.5 * cfg.dp, 0.2 * s.meta["H"]], [0.5 * s.meta["a"], 0.5 * cfg.dp]])
+    observe = dam_break.probe_observer(s, probes=[[0.5 * cfg.dp, 0.2 * s.meta["H"]], [0.5 * s.meta["a"], 0.5 * cfg.dp]])
     nbrs = G.allocate_neighbors(s, 1.5)
 
     def loss_of_obs(obs, state):
@@ -35,14 +36,14 @@ def problem():
 
 def test_initial_state_matches_scene(problem):
     s, *_ = problem
-    st = G.initial_state(s, s.params)
+    st = dam_break.column_state(s, s.params)
     np.testing.assert_allclose(np.asarray(st.pos), np.asarray(s.state0.pos), atol=1e-12)
     np.testing.assert_allclose(np.asarray(st.rho), np.asarray(s.state0.rho), rtol=1e-12)
 
 
 def test_ad_matches_central_fd(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
-    loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, with_aux=True)
+    loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, initial_state=dam_break.column_state_fn(s), with_aux=True)
     f = jax.jit(lambda th: loss(th)[0])
     (val, (obs, health, overflow)), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(theta)
     assert not bool(overflow) and int(health.step) < 0
@@ -59,7 +60,7 @@ def test_ad_matches_central_fd(problem):
     _, dv = jax.jit(lambda th, t: jax.jvp(f, (th,), (t,)))(theta, tangent)
     assert abs(float(dv) - float(g["c0"])) <= 1e-8 * abs(float(g["c0"]))
     # G.value_and_grad in forward mode (4 tangents in one vmap, the primal once) = reverse mode, aux included
-    loss_fwd = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint="none", with_aux=True)
+    loss_fwd = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, initial_state=dam_break.column_state_fn(s), remat="none", with_aux=True)
     (vf, (obs_f, health_f, _)), gf = jax.jit(G.value_and_grad(loss_fwd, mode="forward", has_aux=True))(theta)
     assert G.gradient_mode("auto", 2) == "forward" and G.gradient_mode("auto", len(theta)) == "reverse"
     assert G.gradient_mode("auto", 4, 416) == "forward" and G.gradient_mode("auto", 5, 416) == "reverse"
@@ -77,12 +78,11 @@ def test_checkpointed_equal_plain_and_truncation(problem):
     # "auto" with a 20 MB budget cannot store every step's residuals (about 1 GB here): it picks step or nested
     for cp, chunk, budget in (("none", None, None), ("step", None, None), ("nested", None, None), ("block", 7, None),
                               ("auto", None, 0.02)):
-        loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, checkpoint=cp, chunk=chunk,
-                           memory_budget_gb=budget)
+        loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, initial_state=dam_break.column_state_fn(s),
+                           remat=Remat(policy=cp, chunk=chunk, memory_budget_gb=budget))
         v, g = jax.jit(jax.value_and_grad(loss))(th)
         grads[cp] = (float(v), {k: float(x) for k, x in g.items()})
-    from jaxsph.run import choose_checkpoint
-    assert choose_checkpoint(s.model, s.params, s.state0, s.consts, nbrs, N_STEPS, observe, 0.02)[0] != "none"
+    assert choose_remat(s.model, s.params, s.state0, s.consts, nbrs, N_STEPS, observe, 0.02)[0] != "none"
     for cp in ("step", "nested", "block", "auto"):
         assert grads[cp][0] == pytest.approx(grads["none"][0], rel=1e-12)
         for k in th:
@@ -90,8 +90,8 @@ def test_checkpointed_equal_plain_and_truncation(problem):
     # truncated backward pass: same value, different (finite) gradient; "auto" resolved once for the horizon
     gt = {}
     for cp in ("none", "auto"):
-        loss_t = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, truncate=50, checkpoint=cp,
-                             memory_budget_gb=0.02)
+        loss_t = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, initial_state=dam_break.column_state_fn(s), truncate=50,
+                             remat=Remat(policy=cp, memory_budget_gb=0.02))
         v, g = jax.jit(jax.value_and_grad(loss_t))(th)
         assert float(v) == pytest.approx(grads["none"][0], rel=1e-12)
         assert all(np.isfinite(float(x)) for x in g.values())
@@ -115,12 +115,12 @@ def _count_in_scans(jaxpr, primitive, reverse=None, inside=False):
 
 
 def test_per_step_checkpointing_does_not_recompute_the_neighbour_update(problem):
-    """With checkpoint="step" only the physics step is rematerialised: the neighbour update (a cond whose
+    """With remat="step" only the physics step is rematerialised: the neighbour update (a cond whose
     rebuild branch sorts the particles into cells) is in the forward scan alone, not in the backward scan;
     rematerialising the whole step (the layout before) puts it in both."""
     s, observe, nbrs, loss_of_obs, theta = problem
     th = {"c0": theta["c0"], "alpha": theta["alpha"]}
-    loss = G.make_loss(s, 5, loss_of_obs, observe, nbrs=nbrs, checkpoint="step")
+    loss = G.make_loss(s, 5, loss_of_obs, observe, nbrs=nbrs, initial_state=dam_break.column_state_fn(s), remat="step")
     jaxpr = jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr
     assert _count_in_scans(jaxpr, "sort", reverse=False) >= 1
     assert _count_in_scans(jaxpr, "sort", reverse=True) == 0
@@ -140,7 +140,7 @@ def test_per_step_checkpointing_does_not_recompute_the_neighbour_update(problem)
 def test_grad_of_vmap_equals_vmap_of_grad(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     n = 100  # the vmapped gradient is the costly compile; the identity does not depend on the horizon
-    loss = G.make_loss(s, n, loss_of_obs, observe, nbrs=nbrs)
+    loss = G.make_loss(s, n, loss_of_obs, observe, nbrs=nbrs, initial_state=dam_break.column_state_fn(s))
     batch = {"c0": theta["c0"] * jnp.array([1.0, 1.1]), "alpha": theta["alpha"] * jnp.array([1.0, 2.0]),
              "height": theta["height"] * jnp.array([1.0, 0.98])}
     g_of_vmap = jax.jit(jax.grad(lambda b: jnp.sum(jax.vmap(loss)(b))))(batch)
@@ -162,17 +162,16 @@ def test_windowed_mse():
 
 
 def test_auto_checkpoint_picks_the_fastest_option_that_fits(problem):
-    from jaxsph.run import checkpoint_costs, choose_checkpoint, reverse_memory
     s, observe, nbrs, _, _ = problem
     carry, step = reverse_memory(s.model, s.params, s.state0, s.consts, nbrs, observe)
     assert 0 < carry < step  # a step saves more than the state it starts from
-    costs = checkpoint_costs(N_STEPS, carry, step)
+    costs = remat_costs(N_STEPS, carry, step)
     assert costs["none"]["bytes"] == N_STEPS * step
     assert costs["nested"]["bytes"] < costs["block"]["bytes"] <= costs["step"]["bytes"] < costs["none"]["bytes"]
     gb = 2.0 ** 30
 
     def pick(budget_bytes):
-        return choose_checkpoint(s.model, s.params, s.state0, s.consts, nbrs, N_STEPS, observe, budget_bytes / gb)[0]
+        return choose_remat(s.model, s.params, s.state0, s.consts, nbrs, N_STEPS, observe, budget_bytes / gb)[0]
     assert pick(costs["none"]["bytes"]) == "none"
     assert pick(costs["none"]["bytes"] - 1) == "step"
     assert pick(costs["step"]["bytes"] - 1) == "nested"
@@ -183,11 +182,13 @@ def test_an_overflowed_list_gives_a_nan_loss_not_a_wrong_one(problem):
     flag is set."""
     s, observe, _, loss_of_obs, theta = problem
     small = nb.allocate(nb.make(s.model.spec), s.state0.pos, s.model.spec, capacity=6)
-    loss = G.make_loss(s, 20, loss_of_obs, observe, nbrs=small)
+    loss = G.make_loss(s, 20, loss_of_obs, observe, nbrs=small, initial_state=dam_break.column_state_fn(s))
     assert np.isnan(float(jax.jit(loss)(theta)))
     g = jax.jit(jax.grad(loss))(theta)
     assert all(np.isnan(float(v)) for v in g.values()), g
-    val, (_, _, overflow) = jax.jit(G.make_loss(s, 20, loss_of_obs, observe, nbrs=small, with_aux=True))(theta)
+    val, (_, _, overflow) = jax.jit(G.make_loss(s, 20, loss_of_obs, observe, nbrs=small, initial_state=dam_break.column_state_fn(s),
+                                          with_aux=True))(theta)
     assert bool(overflow) and np.isfinite(float(val))
-    fits = G.make_loss(s, 20, loss_of_obs, observe, nbrs=G.allocate_neighbors(s, 1.5))
+    fits = G.make_loss(s, 20, loss_of_obs, observe, nbrs=G.allocate_neighbors(s, 1.5),
+                        initial_state=dam_break.column_state_fn(s))
     assert np.isfinite(float(jax.jit(fits)(theta)))

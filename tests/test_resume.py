@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from jaxsph.config import override
-from jaxsph.run import simulate
+from jaxsph.run import Restart, simulate
 from jaxsph.scenes import dam_break
 from jaxsph.scenes.dam_break import front_observer
 
@@ -20,14 +20,14 @@ def _setup():
 
 def test_resume_in_process_is_bit_for_bit(tmp_path):
     s = _setup()
-    full = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, observe=front_observer(s), progress=False,
+    full = simulate(s, observe=front_observer(s), progress=False,
                     segment_steps=100)
     ck = tmp_path / "ck.npz"
     half = (s.n_steps // 200) * 100 + 100
-    simulate(s.model, s.params, s.state0, s.consts, half, observe=front_observer(s), progress=False,
-             segment_steps=100, checkpoint_path=ck)
-    resumed = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, observe=front_observer(s),
-                       progress=False, segment_steps=100, checkpoint_path=ck, resume=True)
+    simulate(s._replace(n_steps=half), observe=front_observer(s), progress=False,
+             segment_steps=100, restart=Restart(path=ck))
+    resumed = simulate(s, observe=front_observer(s),
+                       progress=False, segment_steps=100, restart=Restart(path=ck, resume=True))
     assert np.array_equal(np.asarray(full.state.pos), np.asarray(resumed.state.pos))
     assert np.array_equal(np.asarray(full.state.rho), np.asarray(resumed.state.rho))
     assert np.array_equal(full.observables["front"], resumed.observables["front"])

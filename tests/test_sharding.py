@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import sweep
+from jaxsph import sharding
+from jaxsph.apps import sweep_demo
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALES = [0.6, 0.8, 1.0]  # sound-speed factors of the demo dam break: 3 members, padded to 4 devices
@@ -26,14 +27,14 @@ FOUR_DEVICES = textwrap.dedent("""
     import os
     import jax
     import numpy as np
-    from jaxsph import sweep  # jaxsph/__init__ adds its XLA flag to ours before the backend starts
+    from jaxsph.apps import sweep_demo  # jaxsph/__init__ adds its XLA flag to ours before the backend starts
     out = {"device_count": jax.device_count(), "xla_flags": os.environ["XLA_FLAGS"]}
     from jaxsph.run import simulate_fixed
     from jaxsph.scenes.dam_break import front_observer
     scales = json.loads(sys.argv[1])
 
     def run(scale, shard):
-        setup, p, s, c = sweep.demo_inputs(scale)
+        setup, p, s, c = sweep_demo.demo_inputs(scale)
         r = simulate_fixed(setup.model, p, s, c, setup.n_steps, observe=front_observer(setup), batched=True,
                            shard=shard)
         return setup, r
@@ -46,7 +47,7 @@ FOUR_DEVICES = textwrap.dedent("""
     setup, ref = run(scales, False)
     out["ref"] = arrays(ref)
     out["ref_devices"] = len(ref[0].pos.sharding.device_set)
-    out["demo_result"] = sweep.demo_result(scales, setup, ref[0], ref[1], ref[2], 1)
+    out["demo_result"] = sweep_demo.demo_result(scales, setup, ref[0], ref[1], ref[2], 1)
     out["t_unsharded_s"] = time.perf_counter() - t
     t = time.perf_counter()
     _, pad = run(scales, None)  # None: shard, 4 devices are present
@@ -61,7 +62,7 @@ FOUR_DEVICES = textwrap.dedent("""
     out["full_devices"] = len(full[0].pos.sharding.device_set)
     out["t_sharded_full_s"] = time.perf_counter() - t
 
-    from jaxsph.dem.validate import sweep_dem_bounce  # float64: switches x64 on, so it runs last
+    from jaxsph.apps.dem_validate import sweep_dem_bounce  # float64: switches x64 on, so it runs last
     t = time.perf_counter()
     out["dem"] = [sweep_dem_bounce([0.4], {"contact_law": "hertz"}, shard=s) for s in (False, True)]
     out["t_dem_s"] = time.perf_counter() - t
@@ -70,20 +71,20 @@ FOUR_DEVICES = textwrap.dedent("""
 
 
 def test_padding_helpers():
-    assert [sweep.pad_count(n, 4) for n in (0, 1, 3, 4, 5, 8)] == [0, 3, 1, 0, 3, 0]
+    assert [sharding.pad_count(n, 4) for n in (0, 1, 3, 4, 5, 8)] == [0, 3, 1, 0, 3, 0]
     tree = {"a": jnp.arange(3.0), "b": (jnp.arange(6).reshape(3, 2), None)}
-    padded = sweep.pad_batch(tree, 2)
+    padded = sharding.pad_batch(tree, 2)
     assert padded["a"].tolist() == [0.0, 1.0, 2.0, 2.0, 2.0]  # the last member repeated
     assert padded["b"][0].tolist() == [[0, 1], [2, 3], [4, 5], [4, 5], [4, 5]] and padded["b"][1] is None
-    back = sweep.unpad(padded, 2)
+    back = sharding.unpad(padded, 2)
     assert back["a"].tolist() == tree["a"].tolist() and back["b"][0].tolist() == tree["b"][0].tolist()
-    assert sweep.shard_batch(tree, None) == (tree, 0)  # no mesh: untouched
+    assert sharding.shard_batch(tree, None) == (tree, 0)  # no mesh: untouched
     with pytest.raises(ValueError):
-        sweep.batch_size({"a": jnp.arange(3.0), "b": jnp.arange(4.0)})
+        sharding.batch_size({"a": jnp.arange(3.0), "b": jnp.arange(4.0)})
     with pytest.raises(ValueError):
-        sweep.batch_size({"a": jnp.arange(3.0), "s": jnp.float32(1.0)})  # a scalar has no batch axis
-    assert sweep.use_sharding(None, ["one device"]) is False and sweep.use_sharding(None, [0, 1]) is True
-    assert sweep.use_sharding(True, ["one device"]) is True
+        sharding.batch_size({"a": jnp.arange(3.0), "s": jnp.float32(1.0)})  # a scalar has no batch axis
+    assert sharding.use_sharding(None, ["one device"]) is False and sharding.use_sharding(None, [0, 1]) is True
+    assert sharding.use_sharding(True, ["one device"]) is True
 
 
 def _env(n_devices):
@@ -152,7 +153,7 @@ def test_two_processes_gather_the_unsharded_result(four, tmp_path):
     writes the gathered JSON, which equals the single-process unsharded run."""
     port = _free_port()
     out = tmp_path / "sweep.json"
-    cmd = [sys.executable, "-m", "jaxsph.sweep", "--coordinator", f"localhost:{port}", "--num-processes", "2",
+    cmd = [sys.executable, "-m", "jaxsph.apps.sweep_demo", "--coordinator", f"localhost:{port}", "--num-processes", "2",
            "--c0-scale", ",".join(map(str, SCALES)), "--out", str(out)]
     procs = [subprocess.Popen(cmd + ["--process-id", str(i)], cwd=ROOT, env=_env(2), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for i in range(2)]
@@ -177,7 +178,7 @@ def test_two_processes_gather_the_unsharded_result(four, tmp_path):
 WATERFALL = textwrap.dedent("""
     import json
     import numpy as np
-    from jaxsph.waterfall import sweep_waterfall
+    from jaxsph.apps.waterfall_study import sweep_waterfall
     kw = dict(overrides={"dp": 0.025, "t_end": 0.004}, fd_step=0.01, progress=False)
     print("RESULT" + json.dumps([sweep_waterfall([0.4, 0.5], shard=s, **kw) for s in (False, True)]))
 """)

@@ -7,7 +7,7 @@ import pytest
 
 @pytest.mark.slow
 def test_paper_resolution_waterfall_main_job(tmp_path):
-    from jaxsph.waterfall import run_waterfall
+    from jaxsph.apps.waterfall_study import run_waterfall
     s = run_waterfall({}, tmp_path, progress=True)
     assert "failed" not in s or not s["failed"], s.get("failed")
     assert math.isfinite(s["E_mean"]) and s["max_wall_crossings"] == 0
@@ -18,6 +18,6 @@ def test_paper_resolution_waterfall_main_job(tmp_path):
 
 @pytest.mark.slow
 def test_fine_dam_break_front():
-    from jaxsph.validate import validate_dam_break
+    from jaxsph.apps.validate import validate_dam_break
     r = validate_dam_break({"dp": str(0.05715 / 50)})
     assert r["error"] < 0.10, r

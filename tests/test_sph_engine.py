@@ -11,6 +11,7 @@ from jaxsph.flags import Flag, SimulationError
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.params import SPHParams
 from jaxsph.run import rollout, simulate
+from jaxsph.scenes.common import Setup
 from jaxsph.scenes import geometry
 from jaxsph.sph import step as sph_step
 from jaxsph.sph.physics import Physics
@@ -45,7 +46,7 @@ def _momentum(state):
                                      dict(dim=3, viscosity="artificial", density_diffusion=True)])
 def test_momentum_conserved_without_walls(physics):
     model, p, s0, c = periodic_box(n=10 if physics.get("dim") == 3 else 16, **physics)
-    res = simulate(model, p, s0, c, 300, progress=False)
+    res = simulate(Setup(model, p, s0, c, 300, {}), progress=False)
     scale = np.abs(np.asarray(s0.vel)).sum()
     drift = np.abs(_momentum(res.state) - _momentum(s0)).max() / scale
     assert drift < 1e-4, drift
@@ -90,17 +91,17 @@ def test_batched_driver_equals_separate_runs_and_regrows():
     c0s = [float(s.params.c0), 1.5 * float(s.params.c0)]
     ps = [s.params._replace(c0=jnp.asarray(c, s.params.c0.dtype)) for c in c0s]
     observe = lambda st, p, c: {"ke": 0.5 * jnp.sum(st.vel ** 2)}
-    batch = simulate(s.model, _stack(*ps), _stack(s.state0, s.state0), _stack(s.consts, s.consts), s.n_steps,
-                     observe, progress=False, batched=True, capacity=3, chunk=20)
+    batch = simulate(s._replace(params=_stack(*ps), state0=_stack(s.state0, s.state0), consts=_stack(s.consts, s.consts)),
+                     observe=observe, progress=False, batched=True, capacity=3, chunk=20)
     assert batch.regrows >= 1 and batch.observables["ke"].shape == (s.n_steps, 2)
     for b, p in enumerate(ps):
-        one = simulate(s.model, p, s.state0, s.consts, s.n_steps, observe, progress=False)
+        one = simulate(s._replace(params=p), observe=observe, progress=False)
         np.testing.assert_allclose(np.asarray(batch.state.pos[b]), np.asarray(one.state.pos), rtol=0, atol=1e-6)
         np.testing.assert_allclose(batch.observables["ke"][:, b], one.observables["ke"], rtol=1e-5)
     assert np.abs(np.asarray(batch.state.rho[0] - batch.state.rho[1])).max() > 1e-3  # the members differ
     bad = s.state0._replace(vel=s.state0.vel.at[7, 0].set(jnp.nan))
     with pytest.raises(SimulationError) as e:
-        simulate(s.model, _stack(*ps), _stack(s.state0, bad), _stack(s.consts, s.consts), s.n_steps,
+        simulate(s._replace(params=_stack(*ps), state0=_stack(s.state0, bad), consts=_stack(s.consts, s.consts)),
                  progress=False, batched=True)
     assert e.value.flags & Flag.NAN and e.value.step == 0 and "batch member 1" in str(e.value) and e.value.member == 1
 
@@ -131,8 +132,8 @@ def test_forced_overflow_is_recovered_and_equals_a_clean_run():
     from jaxsph.scenes import dam_break
     from jaxsph.config import override
     s = dam_break.build(override(dam_break.DamBreakConfig(), dict(dp=str(0.05715 / 10), t_end="0.03")))
-    clean = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, progress=False)
-    tiny = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, progress=False, capacity=3, chunk=20)
+    clean = simulate(s, progress=False)
+    tiny = simulate(s, progress=False, capacity=3, chunk=20)
     assert tiny.regrows >= 1  # started with 3 slots per particle, needs ~25
     np.testing.assert_allclose(np.asarray(tiny.state.pos), np.asarray(clean.state.pos), rtol=0, atol=1e-6)
     np.testing.assert_allclose(np.asarray(tiny.state.rho), np.asarray(clean.state.rho), rtol=1e-5)
@@ -140,7 +141,7 @@ def test_forced_overflow_is_recovered_and_equals_a_clean_run():
 
 def test_geometric_growth_terminates_from_capacity_one():
     model, p, s0, c = periodic_box()
-    res = simulate(model, p, s0, c, 40, progress=False, capacity=1, chunk=10)
+    res = simulate(Setup(model, p, s0, c, 40, {}), progress=False, capacity=1, chunk=10)
     assert res.regrows >= 1 and res.capacity >= 20  # grown to at least max(fresh size, 2x old)
 
 
@@ -176,7 +177,7 @@ def test_nan_raises_with_step_time_and_particle():
     model, p, s0, c = periodic_box()
     bad = s0._replace(vel=s0.vel.at[7, 0].set(jnp.nan))
     with pytest.raises(SimulationError) as e:
-        simulate(model, p, bad, c, 100, progress=False)
+        simulate(Setup(model, p, bad, c, 100, {}), progress=False)
     assert e.value.step == 0 and e.value.flags & Flag.NAN
     # within one step the NaN reaches the neighbours of particle 7; the one named is among them
     dist = np.linalg.norm(np.asarray(s0.pos)[e.value.particle] - np.asarray(s0.pos)[7])
@@ -187,7 +188,7 @@ def test_nan_raises_with_step_time_and_particle():
 def test_time_step_over_limit_is_flagged_at_run_time():
     model, p, s0, c = periodic_box()
     with pytest.raises(SimulationError) as e:
-        simulate(model, p._replace(dt=jnp.float32(5e-3)), s0, c, 100, progress=False)
+        simulate(Setup(model, p._replace(dt=jnp.float32(5e-3)), s0, c, 100, {}), progress=False)
     assert e.value.flags & Flag.TIME_STEP
 
 
@@ -200,7 +201,7 @@ def test_forced_time_step_above_limit_is_refused_before_running():
 
 def test_memory_of_a_run_does_not_grow_with_steps():
     model, p, s0, c = periodic_box()
-    res = simulate(model, p, s0, c, 400, progress=False, observe=lambda s, p, c: {"ke": jnp.sum(s.vel ** 2)})
+    res = simulate(Setup(model, p, s0, c, 400, {}), progress=False, observe=lambda s, p, c: {"ke": jnp.sum(s.vel ** 2)})
     assert res.observables["ke"].shape == (400,)
     assert res.frames == []
 

@@ -1,6 +1,6 @@
 """The validation cases of issue 2 at the resolutions the default suite runs (tolerances as in the issue)."""
 
-from jaxsph import validate
+from jaxsph.apps import validate
 
 
 def test_hydrostatic_pressure_within_2_percent():

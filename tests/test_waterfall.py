@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from jaxsph import observables as ob
+from jaxsph.run import Restart
+from jaxsph.scenes.common import Setup
 from jaxsph.scenes.waterfall import Waterfall, WaterfallConfig
-from jaxsph.waterfall import run_waterfall, sweep_core, sweep_waterfall
+from jaxsph.apps.waterfall_study import run_waterfall, sweep_core, sweep_waterfall
 
 COARSE = {"dp": 0.025, "t_end": 0.01}
 
@@ -91,7 +93,7 @@ def test_sweep_keys_and_batch_equals_single(tmp_path):
 def test_mapped_sweep_equals_the_vmapped_sweep():
     """The batched host driver, chunks member after member (sweep_mapped) = the vmapped batch (sweep_core),
     member by member, including the FD members."""
-    from jaxsph.waterfall import sweep_mapped
+    from jaxsph.apps.waterfall_study import sweep_mapped
     over = dict(COARSE, t_end=0.05)
     raw_m, wf, _ = sweep_mapped([0.4, 0.5], over, fd_step=0.01)
     raw_v, _, _ = sweep_core([0.4, 0.5], over, fd_step=0.01, autodiff=False)
@@ -113,7 +115,7 @@ def _coarse_inflow_run(t_end, **kw):
     from jaxsph.run import simulate
     wf = Waterfall(WaterfallConfig(dp=0.025, t_end=t_end, height=0.5, **kw))
     p, s0 = wf.params(), wf.initial_state(0.5)
-    res = simulate(wf.model, p, s0, wf.consts, wf.n_steps, observe=wf.observer(), progress=False)
+    res = simulate(Setup(wf.model, p, s0, wf.consts, wf.n_steps, {}), observe=wf.observer(), progress=False)
     return wf, p, s0, res
 
 
@@ -203,14 +205,14 @@ def test_inflow_run_resumes_bit_for_bit(tmp_path):
     p, s0 = wf.params(), wf.initial_state(0.5)
 
     def run(n, **kw):
-        return simulate(wf.model, p, s0, wf.consts, n, observe=wf.observer(), progress=False, chunk=50,
+        return simulate(Setup(wf.model, p, s0, wf.consts, n, {}), observe=wf.observer(), progress=False, chunk=50,
                         segment_steps=150, **kw)
     full = run(wf.n_steps)
     ck = tmp_path / "ck.npz"
-    run(300, checkpoint_path=ck)
+    run(300, restart=Restart(path=ck))
     z = np.load(ck)
     assert int(z["k"]) == 300 and {"state.status", "state.ledger"} <= set(z.files)
-    resumed = run(wf.n_steps, checkpoint_path=ck, resume=True)
+    resumed = run(wf.n_steps, restart=Restart(path=ck, resume=True))
     for k in ("pos", "vel", "rho", "status", "ledger"):
         x, y = np.asarray(getattr(full.state, k)), np.asarray(getattr(resumed.state, k))
         assert x.dtype == y.dtype and np.array_equal(x, y), k

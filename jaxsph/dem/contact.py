@@ -27,6 +27,7 @@ import math
 
 import jax.numpy as jnp
 import numpy as np
+from scipy.integrate import solve_ivp
 
 SQRT56 = math.sqrt(5.0 / 6.0)
 
@@ -77,7 +78,6 @@ def _force(law, c, d, v):
 
 def measured_restitution(law: str, c: float) -> float:
     """Measured e (clipped force) for dimensionless damping c, by an accurate ODE solve (host, float64)."""
-    from scipy.integrate import solve_ivp
     if c == 0.0:
         return 1.0
 

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -93,7 +94,6 @@ def cast_state(state: State, consts: Consts, params: SPHParams, dtype):
 
 def check_dtype(cfg):
     if cfg.dtype == "float64":
-        import jax
         if not jax.config.jax_enable_x64:
             jax.config.update("jax_enable_x64", True)
 

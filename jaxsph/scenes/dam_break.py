@@ -10,11 +10,22 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph import eos
+from jaxsph import observables as ob
 from jaxsph.config import setting
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.scenes import geometry
-from jaxsph.scenes.common import (SPHSettings, Setup, cast_state, check_dtype, fluid_count_error,
-                                  hydrostatic_density, n_steps_for, params_from, physics_from)
+from jaxsph.scenes.common import (
+    Setup,
+    SPHSettings,
+    cast_state,
+    check_dtype,
+    fluid_count_error,
+    hydrostatic_density,
+    n_steps_for,
+    params_from,
+    physics_from,
+)
 from jaxsph.scenes.hydrostatic import normal_all
 from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
@@ -72,4 +83,50 @@ def front_observer(setup: Setup):
 
     def observe(state, p, consts):
         return {"front": jnp.max(jnp.where(consts.is_fluid, state.pos[:, 0], -jnp.inf)) - x0 + half}
+    return observe
+
+
+def column_state(setup, params, height=None) -> State:
+    """Dam-break start as a *jax function* of the column ``height`` (m; None: the scene's H) and of the EOS
+    constants in ``params`` (hydrostatic density rho(rho0 g depth)); walls keep rho = rho0.  The fluid lattice's
+    heights are scaled by ``height / H0`` (particle masses stay rho0 dp^2: a uniformly stretched column); at
+    height = H0 and the scene's constants it is the scene's start.  For ``gradients.make_loss``:
+    ``initial_state=column_state_fn(setup)``."""
+    meta = setup.meta
+    fluid = setup.consts.is_fluid
+    pos = setup.state0.pos
+    y0 = float(meta["origin"][1])
+    H0 = float(meta["H"])
+    dtype = pos.dtype
+    if height is None:
+        height = jnp.asarray(H0, dtype)
+    scale = jnp.asarray(height, dtype) / H0
+    y_rel = pos[:, 1] - y0
+    y_new = jnp.where(fluid, y0 + y_rel * scale, pos[:, 1])
+    pos = pos.at[:, 1].set(y_new)
+    depth = jnp.where(fluid, height - y_rel * scale, 0.0)
+    rho = eos.density(setup.model.physics.eos, params.rho0 * params.g * depth, params)
+    rho = jnp.where(fluid, rho, params.rho0)
+    if setup.state0.rho is None:
+        rho = None
+    return State(pos, jnp.zeros_like(setup.state0.vel), rho)
+
+
+def column_state_fn(setup):
+    """``initial_state(params, theta)`` for ``gradients.make_loss``: ``column_state`` at theta["height"] (m;
+    absent: the scene's H) and the EOS constants of ``params``."""
+    return lambda params, theta: column_state(setup, params, theta.get("height"))
+
+
+def probe_observer(setup, probes=None, front_temperature=None):
+    """observe(state, params, consts) -> {"front": (), "pressure": (P,)} for ``rollout``: the smooth surge
+    front (``observables.soft_front``) and the pressure at ``probes`` (``observables.pressure_probe``)."""
+    front = ob.soft_front(setup, front_temperature)
+    probe = ob.pressure_probe(setup, probes) if probes is not None else None
+
+    def observe(state, params, consts):
+        out = {"front": front(state)}
+        if probe is not None:
+            out["pressure"] = probe(state, params)
+        return out
     return observe

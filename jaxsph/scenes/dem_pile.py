@@ -18,6 +18,7 @@ from typing import Optional
 
 import jax.numpy as jnp
 import numpy as np
+from scipy.spatial import cKDTree
 
 from jaxsph.config import ConfigError, setting
 from jaxsph.dem import walls as wl
@@ -118,7 +119,6 @@ def build(cfg: DemPileConfig) -> Setup:
 
 def solid_fraction(pos, radius, points):
     """Fraction of sample ``points`` covered by a particle (exact sampling of the solid, no edge bias)."""
-    from scipy.spatial import cKDTree
     k = min(12, len(pos))
     d, i = cKDTree(pos).query(points, k=k)
     d, i = d.reshape(len(points), k), i.reshape(len(points), k)

@@ -15,8 +15,17 @@ import numpy as np
 from jaxsph.config import setting
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.scenes import geometry
-from jaxsph.scenes.common import (SPHSettings, Setup, cast_state, check_dtype, fluid_count_error,
-                                  hydrostatic_density, n_steps_for, params_from, physics_from)
+from jaxsph.scenes.common import (
+    Setup,
+    SPHSettings,
+    cast_state,
+    check_dtype,
+    fluid_count_error,
+    hydrostatic_density,
+    n_steps_for,
+    params_from,
+    physics_from,
+)
 from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
 

@@ -47,13 +47,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import eos
+from jaxsph import observables as ob
 from jaxsph.config import ConfigError, setting
+from jaxsph.flags import Flag
 from jaxsph.integrate import choose_dt
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.params import SPHParams
-from jaxsph.scenes.common import SPHSettings, Setup, check_dtype, physics_from
+from jaxsph.scenes.common import Setup, SPHSettings, check_dtype, physics_from
 from jaxsph.sph.state import Consts, State
-from jaxsph.flags import Flag
 from jaxsph.sph.step import make_model
 
 PAPER = {"heights": [0.35, 0.45, 0.55], "E_mean": [18.95, 21.17, 23.83], "slope_J_per_m": 24.4,
@@ -475,7 +476,6 @@ class Waterfall:
         ``window_dp`` dp), E_total (all flowing fluid), E_kin, E_elastic, n_zone; inflow feed also E_in, E_out
         (cumulative energy released from the buffer and parked at the outlet) and n_flowing.  H is read from the
         state."""
-        from jaxsph import observables as ob
         lay, cfg, m = self.layout, self.cfg, self.mass
         org = jnp.asarray(lay.origin, self.dtype)
         width = cfg.window_dp * cfg.dp

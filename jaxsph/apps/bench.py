@@ -6,9 +6,20 @@ import resource
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
 
+from jaxsph import neighbors as nb
+from jaxsph.apps.dem_validate import bench_dem
 from jaxsph.config import override
-from jaxsph.run import simulate
+from jaxsph.gradients import value_and_grad
+from jaxsph.params import SPHParams
+from jaxsph.run import rollout, simulate
+from jaxsph.scenes import dam_break, geometry
+from jaxsph.sph.physics import Physics
+from jaxsph.sph.state import Consts, State
+from jaxsph.sph.step import make_model
 
 
 def peak_rss_mb() -> float:
@@ -17,20 +28,18 @@ def peak_rss_mb() -> float:
 
 def bench_sph_dam_break(n_target=10_000, steps=400, dtype="float32", overrides=None):
     """Dam break with about ``n_target`` particles: steady-state particle-steps/s without compilation."""
-    from jaxsph.scenes import dam_break
     a = 0.05715
     cols = int((n_target / 2.3) ** 0.5)  # fluid a x 2a plus walls
     cfg = override(dam_break.DamBreakConfig(dp=a / cols, dtype=dtype), overrides or {})
     s = dam_break.build(cfg)
     n = int(s.state0.pos.shape[0])
-    res = simulate(s.model, s.params, s.state0, s.consts, steps, progress=False, segment_steps=steps // 2)
+    res = simulate(s._replace(n_steps=steps), progress=False, segment_steps=steps // 2)
     return dict(n_particles=n, n_steps=steps, particle_steps_per_s=n * steps / res.wall_time_s,
                 step_ms=1e3 * res.wall_time_s / steps, compile_time_s=res.compile_time_s,
-                neighbour_capacity=res.capacity, dtype=dtype, peak_rss_mb=peak_rss_mb())
+                neighbor_capacity=res.capacity, dtype=dtype, peak_rss_mb=peak_rss_mb())
 
 
 def _dam_break(n_target, dtype="float32"):
-    from jaxsph.scenes import dam_break
     a = 0.05715
     cols = int((n_target / 2.3) ** 0.5)
     return dam_break.build(override(dam_break.DamBreakConfig(dp=a / cols, dtype=dtype), {}))
@@ -38,10 +47,7 @@ def _dam_break(n_target, dtype="float32"):
 
 def bench_vmap(n_target=10_000, batches=(1, 4, 16), steps=100):
     """Time per member of one vmapped batch of sound speeds (ONE jit), against the single run."""
-    import jax.numpy as jnp
 
-    from jaxsph import neighbors as nb
-    from jaxsph.run import rollout
     s = _dam_break(n_target)
     fn = nb.make(s.model.spec)
     nbrs = nb.grow(fn, s.state0.pos, s.model.spec, nb.allocate(fn, s.state0.pos, s.model.spec), factor=1.3)
@@ -65,19 +71,16 @@ def bench_vmap(n_target=10_000, batches=(1, 4, 16), steps=100):
     return rows
 
 
-def bench_grad(n_target=2_500, steps=500, checkpoint="step", gradient="reverse"):
-    """Time of the gradient (w.r.t. c0) of a whole run over the forward time: reverse mode with ``checkpoint``
+def bench_grad(n_target=2_500, steps=500, remat="step", gradient="reverse"):
+    """Time of the gradient (w.r.t. c0) of a whole run over the forward time: reverse mode with ``remat``
     or forward mode (``gradient="forward"``: one jvp, nothing stored per step)."""
-    from jaxsph import neighbors as nb
-    from jaxsph.gradients import value_and_grad
-    from jaxsph.run import rollout
     s = _dam_break(n_target)
     fn = nb.make(s.model.spec)
     nbrs = nb.grow(fn, s.state0.pos, s.model.spec, nb.allocate(fn, s.state0.pos, s.model.spec), factor=1.3)
-    cp = "none" if gradient == "forward" else checkpoint
+    cp = "none" if gradient == "forward" else remat
 
-    def loss(c0, checkpoint="none"):
-        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps, checkpoint=checkpoint)[0]
+    def loss(c0, remat="none"):
+        st = rollout(s.model, s.params._replace(c0=c0), s.state0, s.consts, nbrs, steps, remat=remat)[0]
         return (st.pos[:, 0] ** 2).mean()
 
     fwd = jax.jit(loss)  # the plain forward run
@@ -90,7 +93,7 @@ def bench_grad(n_target=2_500, steps=500, checkpoint="step", gradient="reverse")
         jax.block_until_ready(f(c0))
         out[name] = time.perf_counter() - t0
     return dict(n_particles=int(s.state0.pos.shape[0]), n_steps=steps, gradient=gradient,
-                checkpoint=cp, forward_s=out["forward"], grad_s=out["grad"],
+                remat=cp, forward_s=out["forward"], grad_s=out["grad"],
                 grad_over_forward=out["grad"] / out["forward"])
 
 
@@ -99,16 +102,7 @@ def bench_sph_3d(n_target=30_000, steps=100, dtype="float32", speed=0.05):
     no walls, no gravity) with random velocities of std ``speed`` c0; particle-steps/s without compilation.
     At the default 5 % the list is rebuilt every ~3 steps (7 in 20 measured; a forced rebuild took 1.4 s at 30 k
     particles, 138 slots), so the figure is dominated by rebuilds; ``speed`` = 0.005 measures the step itself."""
-    import jax.numpy as jnp
-    import numpy as np
 
-    from jaxsph import neighbors as nb
-    from jaxsph.params import SPHParams
-    from jaxsph.run import rollout
-    from jaxsph.scenes import geometry
-    from jaxsph.sph.physics import Physics
-    from jaxsph.sph.state import Consts, State
-    from jaxsph.sph.step import make_model
     side = int(round(n_target ** (1.0 / 3.0)))
     dp = 0.01
     ph = Physics(dim=3, dp=dp, wall=None, gravity=False, viscosity="artificial", density_diffusion=True)
@@ -132,7 +126,7 @@ def bench_sph_3d(n_target=30_000, steps=100, dtype="float32", speed=0.05):
     out, nb_out = jax.block_until_ready(f(st, nbrs))
     wall = time.perf_counter() - t0
     return dict(n_particles=len(pos), n_steps=steps, speed_over_c0=speed, particle_steps_per_s=len(pos) * steps / wall,
-                step_ms=1e3 * wall / steps, compile_time_s=compile_s, neighbour_capacity=int(nbrs.max_occupancy),
+                step_ms=1e3 * wall / steps, compile_time_s=compile_s, neighbor_capacity=int(nbrs.max_occupancy),
                 overflow=bool(np.any(np.asarray(nb_out.did_buffer_overflow))), dtype=dtype,
                 peak_rss_mb=peak_rss_mb())
 
@@ -140,9 +134,6 @@ def bench_sph_3d(n_target=30_000, steps=100, dtype="float32", speed=0.05):
 def bench_gather_scatter(n=10_160, k=45, repeats=200) -> dict:
     """ms per call of the primitives a Dense list (gathers x[j]) and a Sparse/OrderedSparse list with pairs
     computed once (scatter-adds to both ends) trade, on (n, k) random local indices."""
-    import jax.numpy as jnp
-    import numpy as np
-    from jax import lax
     rng = np.random.default_rng(0)
     j = jnp.asarray(np.clip(np.arange(n)[:, None] + rng.integers(-200, 200, (n, k)), 0, n - 1), jnp.int32)
     g = jnp.asarray(rng.normal(size=(n, k)), jnp.float32)
@@ -164,17 +155,16 @@ def bench_gather_scatter(n=10_160, k=45, repeats=200) -> dict:
 def bench_batched(n_target=10_000, batches=(1, 4, 16), steps=100):
     """Time per member of the batched host driver (``simulate(batched=True)``: each chunk member after member,
     own neighbour lists) over a sweep of sound speeds, against one plain ``simulate`` run."""
-    import jax.numpy as jnp
 
-    from jaxsph.run import simulate
     s = _dam_break(n_target)
-    single = simulate(s.model, s.params, s.state0, s.consts, steps, progress=False).wall_time_s
+    single = simulate(s._replace(n_steps=steps), progress=False).wall_time_s
     rows = []
     for b in batches:
         c0s = float(s.params.c0) * jnp.linspace(1.0, 1.2, b).astype(s.state0.pos.dtype)
         stack = lambda t: jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b,) + jnp.shape(x)), t)
-        res = simulate(s.model, stack(s.params)._replace(c0=c0s), stack(s.state0), stack(s.consts), steps,
-                       progress=False, batched=True)
+        batch = s._replace(params=stack(s.params)._replace(c0=c0s), state0=stack(s.state0), consts=stack(s.consts),
+                           n_steps=steps)
+        res = simulate(batch, progress=False, batched=True)
         rows.append(dict(batch=b, n_particles=int(s.state0.pos.shape[0]), n_steps=steps, wall_time_s=res.wall_time_s,
                          time_per_member_s=res.wall_time_s / b, single_run_s=single,
                          ratio_over_b_singles=res.wall_time_s / (b * single), compile_time_s=res.compile_time_s,
@@ -203,7 +193,6 @@ def bench(overrides=None, quick=False):
     best = min(out["grad"], key=lambda r: r["grad_over_forward"])
     out["grad_over_forward"] = best["grad_over_forward"]
     out["grad_best"] = best["gradient"]
-    from jaxsph.dem.validate import bench_dem
     out["dem_2d"] = [bench_dem(n, friction=False, dim=2) for n in sizes] + [bench_dem(10_000, friction=True, dim=2)]
     if not quick:
         out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3)]

@@ -8,18 +8,29 @@ observed convergence order.  ``stability(quick)`` runs the stiff and extreme cas
 
 from __future__ import annotations
 
+import argparse
+import importlib
+import json
 import math
+import sys
 import time
 import traceback
+from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
+from jaxsph.apps import validate as v
+from jaxsph.apps.dem_stability import stability_rows
 from jaxsph.config import ConfigError, override
 from jaxsph.flags import SimulationError
+from jaxsph.integrate import limits
+from jaxsph.io.atomic import to_jsonable, write_json
+from jaxsph.io.plots import plot_xy
+from jaxsph.run import simulate
 
 
 def _sph_cases(quick):
-    from jaxsph import validate as v
     spacings = {"hydrostatic": [0.04, 0.04 / 2**0.5, 0.02, 0.02 / 2**0.5],
                 "poiseuille": [1e-3 / k for k in (10, 14, 20, 28)],
                 "dam_break": [0.05715 / k for k in (10, 14, 20, 28)]}
@@ -106,7 +117,7 @@ def error_vs_runtime(quick=False, overrides=None, out_dir=None, log=print):
 
 def _dem_rows(quick, log):
     try:
-        from jaxsph.dem.validate import validate_dem_impact
+        from jaxsph.apps.dem_validate import validate_dem_impact
     except ImportError:
         return []
     rows = []
@@ -124,10 +135,7 @@ def _dem_rows(quick, log):
 
 
 def _write(out_dir, out):
-    from pathlib import Path
 
-    from jaxsph.io.atomic import write_json
-    from jaxsph.io.plots import plot_xy
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "error_vs_runtime.json", out)
@@ -150,7 +158,6 @@ def _write(out_dir, out):
 
 # ---------------------------------------------------------------------------------------------- stability
 def _energy_observer(setup):
-    import jax.numpy as jnp
     m = float(setup.params.rho0) * setup.model.physics.dp ** setup.model.physics.dim
 
     def observe(state, p, consts):
@@ -163,9 +170,7 @@ def _energy_observer(setup):
 
 
 def _run_case(name, scene, sets):
-    import importlib
 
-    from jaxsph.run import simulate
     mod = importlib.import_module(f"jaxsph.scenes.{scene}")
     cls = next(v for k, v in vars(mod).items() if k.endswith("Config") and isinstance(v, type)
                and v.__module__ == mod.__name__)
@@ -175,7 +180,7 @@ def _run_case(name, scene, sets):
         cfg = override(cls(), sets)
         s = mod.build(cfg)
         row["dt"] = float(s.params.dt)
-        res = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, observe=_energy_observer(s),
+        res = simulate(s, observe=_energy_observer(s),
                        progress=False)
         E = res.observables["E"]
         row.update(completed=True, max_density_error=float(np.max(res.observables["rho_err"])),
@@ -212,7 +217,6 @@ def stability_cases(quick=False):
         cases.append((f"artificial viscosity alpha = {a}", db, dict(coarse, alpha=repr(a), t_end="0.15")))
     cases.append(("very viscous Poiseuille (viscous limit active)", "poiseuille",
                   dict(nu="1e-3", force="1e-1", t_end="0.002")))
-    from jaxsph.integrate import limits
     base = override(__import__("jaxsph.scenes.dam_break", fromlist=["x"]).DamBreakConfig(), coarse)
     h = base.h_factor * base.dp
     v_ref = math.sqrt(2 * g * H)
@@ -234,9 +238,7 @@ def stability(quick=False, out_dir=None, log=print):
     rows.extend(_dem_stability_rows(quick, log))
     out = {"cases": rows, "quick": quick}
     if out_dir is not None:
-        from pathlib import Path
 
-        from jaxsph.io.atomic import write_json
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         write_json(Path(out_dir) / "stability.json", out)
     return out
@@ -258,19 +260,13 @@ def _waterfall_rows(quick, log):
 
 
 def _dem_stability_rows(quick, log):
-    from jaxsph.dem.stability import stability_rows
     return stability_rows(quick, log)
 
 
 def script_main(study, doc: str, default_out, argv=None):
     """The command line of ``studies/error_vs_runtime.py`` and ``studies/stability.py``: --quick, --out; logs to
     stderr, the result (truncated) as JSON on stdout."""
-    import argparse
-    import json
-    import sys
-    from pathlib import Path
 
-    from jaxsph.io.atomic import to_jsonable
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="reduced set (a few minutes)")
     ap.add_argument("--out", default=str(default_out), help="output directory")

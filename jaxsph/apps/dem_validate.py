@@ -8,14 +8,26 @@ from __future__ import annotations
 
 import time
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import neighbors as nb
-from jaxsph.config import override
-from jaxsph.run import rollout
+from jaxsph.config import override, to_dict
+from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, contact_duration, initial_state, make_model
+from jaxsph.flags import describe
+from jaxsph.io import animate_particles
+from jaxsph.io.frames import read_frames
+from jaxsph.io.plots import plot_particles
+from jaxsph.neighbors import NeighborSpec
+from jaxsph.run import RunDir, batched_rollout, rollout, simulate
+from jaxsph.run.rundir import RESTART_FILE
+from jaxsph.scenes import dem_bounce as db
+from jaxsph.scenes import dem_impact as di
+from jaxsph.scenes import dem_pile as dp
+from jaxsph.sharding import mesh_for, n_devices, shard_batch, unpad
 
 RESTITUTIONS = (0.2, 0.4, 0.6, 0.8, 0.98)
 
@@ -38,10 +50,10 @@ def batched_runner(model, params, state0, consts, n_steps, observe=None):
     nbrs = same_start_nbrs(model.spec, state0.pos[0], state0.pos.shape[0])
 
     def run(p, s, c, n):
-        return rollout(model, p, s, c, n, n_steps, observe)
+        return batched_rollout(model, p, s, c, n, n_steps, observe, consts_batched=True)
 
     t0 = time.perf_counter()
-    f = jax.jit(jax.vmap(run)).lower(params, state0, consts, nbrs).compile()
+    f = jax.jit(run).lower(params, state0, consts, nbrs).compile()
     return f, nbrs, time.perf_counter() - t0
 
 
@@ -62,7 +74,6 @@ def validate_dem_impact(cfg=None, overrides: dict = None) -> dict:
 
     Without ``cfg`` the run uses dt = t_c/200 and a contact onset half-way through a step (``onset_phase=0.5``):
     at dt = t_c/50 the measured e = 0.2 depends on where in a step the contact starts (-0.5 % ... -3 %)."""
-    from jaxsph.scenes import dem_impact as di
     if cfg is None:  # validation resolution: the onset-phase error of e at t_c/50 is up to 3 % for e = 0.2
         cfg = override(di.DemImpactConfig(), {"dt_factor": "0.005", "onset_phase": "0.5"})
     if overrides:
@@ -114,10 +125,8 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
     central finite differences (e +- fd_step as extra members): ALL members in one vmapped jit.
 
     ``shard`` (None: when more than one device is present): the members (and their params, states, neighbour
-    lists) are split over all devices along the batch axis (``jaxsph.sweep``; padded to a multiple of the
+    lists) are split over all devices along the batch axis (``jaxsph.sharding``; padded to a multiple of the
     device count, the padding dropped); the results equal the unsharded sweep.  Recorded as ``n_devices``."""
-    from jaxsph.scenes import dem_bounce as db
-    from jaxsph.sweep import mesh_for, n_devices, shard_batch, unpad
     cfg = db.DemBounceConfig()
     if overrides:
         cfg = override(cfg, overrides)
@@ -135,10 +144,8 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
     def heights(e, p, s0, c0, nbrs):
         pe = p._replace(restitution=e, wall_restitution=e)
 
-        def one(pp, s, c, nn):
-            st, _, health, nbo = rollout(setup.model, pp, s, c, nn, setup.n_steps)
-            return rebound(st, pp), (st, health.flags)
-        return jax.vmap(one)(pe, s0, c0, nbrs)
+        st, _, health, _ = batched_rollout(setup.model, pe, s0, c0, nbrs, setup.n_steps, consts_batched=True)
+        return jax.vmap(rebound)(st, pe), (st, health.flags)
 
     def primal_tangent(e, *batch):
         hh, jv, aux = jax.jvp(lambda x: heights(x, *batch), (e,), (jnp.ones_like(e),), has_aux=True)
@@ -174,8 +181,6 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
     2-D, 0.8 in 3-D: measured 1.11 / 1.92 / 1.22e6 particle-steps/s at 0.4 / 0.8 / 1.2 R in 3-D, the last with
     44 slots instead of 14)."""
     skin = (0.4 if dim == 2 else 0.8) if skin is None else skin
-    from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, contact_duration, initial_state, make_model
-    from jaxsph.neighbors import NeighborSpec
     R = 0.005
     side_n = int(np.ceil(n_particles ** (1.0 / dim)))
     a = 2.0 * R * 1.02
@@ -233,12 +238,7 @@ def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, f
     segment; ``resume=True`` continues from that checkpoint (``config.toml`` and ``run.json`` are kept) and ends bit
     for bit where an uninterrupted run with the same ``frames`` ends.
     """
-    from pathlib import Path
 
-    from jaxsph.config import to_dict
-    from jaxsph.flags import describe
-    from jaxsph.run import simulate
-    from jaxsph.scenes import dem_pile as dp
     cfg = dp.DemPileConfig()
     if overrides:
         cfg = override(cfg, overrides)
@@ -247,37 +247,19 @@ def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, f
     if resume and out is None:
         raise ValueError("run_dem_pile: resume=True needs the out_dir that holds the checkpoint")
     frames = max(0, int(frames or 0)) if out is not None else 0
-    if out is not None:
-        from jaxsph.config import to_toml
-        from jaxsph.io.atomic import atomic_write_text, write_json
-        if resume and not (out / "checkpoint.npz").is_file():
-            raise FileNotFoundError(f"--resume: no checkpoint.npz in {out}")
-        out.mkdir(parents=True, exist_ok=True)
-        if not resume:
-            atomic_write_text(out / "config.toml", "# scene: dem_pile\n" + to_toml(cfg))
-            write_json(out / "run.json", {"scene": "dem_pile", "frames": frames})
+    if out is not None and resume and not (out / RESTART_FILE).is_file():
+        raise FileNotFoundError(f"--resume: no {RESTART_FILE} in {out}")
+    rd = RunDir(out, scene="dem_pile", config=cfg, frames=frames, resume=resume) if out is not None else None
     every = max(1, setup.n_steps // frames) if frames else 0
-    writer = None
-    if every:
-        from jaxsph.io.frames import FrameWriter
-        writer = FrameWriter(out, append=resume)
-
-    def on_frame(k, fr):
-        if not (resume and k == 0):  # frame 0 was written by the first run
-            writer.write(k, fr[0], fr[1])
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = simulate(setup.model, setup.params, setup.state0, setup.consts, setup.n_steps, progress=progress,
-                       chunk=100, segment_steps=5000, frame_every=every,
-                       frame_fields=dp.frame_fields(setup.model.physics) if every else None,
-                       on_frame=on_frame if writer is not None else None,
-                       checkpoint_path=out / "checkpoint.npz" if out is not None else None, resume=resume)
-    if writer is not None:
-        writer.close(prune=True)
+        res = simulate(setup, progress=progress, chunk=100, segment_steps=5000,
+                       frames=rd.frames(every, dp.frame_fields(setup.model.physics)) if rd is not None else None,
+                       restart=rd.restart() if rd is not None else None)
+    if rd is not None:
+        rd.close()
+    if rd is not None and rd.writer is not None:
         if animate and res.frames:
-            from jaxsph.io import animate_particles
-            from jaxsph.io.frames import read_frames
             series = read_frames(out / "particles.pvd") if resume else res.frames
             animate_particles(out / "animation.gif", series, is_fluid_field=None, title="dem_pile", max_frames=60)
     st = jax.device_get(res.state)
@@ -287,18 +269,15 @@ def run_dem_pile(overrides: dict = None, progress: bool = False, out_dir=None, f
              initial_height=setup.meta["height"], initial_width=setup.meta["width"], friction=cfg.friction,
              wall_time_s=res.wall_time_s, compile_time_s=res.compile_time_s, regrows=res.regrows,
              particle_steps_per_s=setup.state0.pos.shape[0] * setup.n_steps / max(res.wall_time_s, 1e-9),
-             neighbour_capacity=res.capacity, flags_seen=describe(int(res.health.flags)), config=to_dict(cfg))
+             neighbor_capacity=res.capacity, flags_seen=describe(int(res.health.flags)), config=to_dict(cfg))
     if out is not None:
-        from jaxsph.io.atomic import atomic_path
-        from jaxsph.io.plots import plot_particles
-        with atomic_path(out / "final_state.npz") as tmp:
-            np.savez(tmp, **{k: np.asarray(v) for k, v in st._asdict().items() if v is not None})
+        rd.write_final_state(st)
         speed = np.linalg.norm(np.asarray(st.vel), axis=-1)
         angle = m["angle_of_repose_deg"]
         angle = f"{angle:.1f} deg" if np.isfinite(angle) else "n/a (no flank yet)"
         plot_particles(out / "final.png", np.asarray(st.pos), speed,
                        f"dem_pile t = {setup.n_steps * setup.meta['dt']:.3g} s: packing {m['packing_fraction']:.3f}, "
                        f"repose {angle}")
-        m.update(frames=len(writer.entries) if writer is not None else 0, resumed=bool(resume), out=str(out))
-        write_json(out / "summary.json", m)
+        m.update(frames=len(rd.writer.entries) if rd.writer is not None else 0, resumed=bool(resume), out=str(out))
+        rd.write_summary(m)
     return m

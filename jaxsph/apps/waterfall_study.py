@@ -20,6 +20,7 @@ zone rectangle (read back from the ledge particles) and, for seed_faithful, c = 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Callable, Optional
@@ -27,14 +28,18 @@ from typing import Callable, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from jaxsph import neighbors as nb
+from jaxsph.apps.bench import peak_rss_mb
 from jaxsph.config import override, to_dict
-from jaxsph.flags import Flag, SimulationError, describe
-from jaxsph.io import FrameWriter, plot_particles, plot_series, plot_xy, write_json
+from jaxsph.flags import SimulationError, describe
+from jaxsph.io import animate_particles, plot_particles, plot_series, plot_xy, write_json
 from jaxsph.observables import energy_budget
-from jaxsph.run import FATAL_DEFAULT, simulate
+from jaxsph.run import FATAL_DEFAULT, RunDir, batched_rollout, simulate
+from jaxsph.scenes.common import Setup
 from jaxsph.scenes.waterfall import PAPER, Waterfall, WaterfallConfig
+from jaxsph.sharding import mesh_for, n_devices, shard_batch, unpad
 
 SERIES_POINTS = 400  # series in the JSON are subsampled to about this many points
 # Inflow feed: the stream reaches the floor by ~0.4 s at every height; means from here on are "steady" means.
@@ -114,37 +119,26 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
     n = wf.n_steps
     out = Path(out_dir) if out_dir is not None else None
     frame_every = max(1, n // max(1, n_frames)) if out is not None else 0
-    writer = FrameWriter(out, "particles", append=resume) if out is not None else None
-    if out is not None and not resume:
-        from jaxsph.config import to_toml
-        from jaxsph.io.atomic import atomic_write_text
-        atomic_write_text(out / "config.toml", "# scene: waterfall\n" + to_toml(cfg))
-        write_json(out / "run.json", {"scene": "waterfall", "frames": n_frames})
-
-    def on_frame(step, frame):
-        if not (resume and step == 0):
-            writer.write(step, frame[0], frame[1])
-
+    rd = RunDir(out, scene="waterfall", config=cfg, frames=max(1, n_frames), resume=resume) if out is not None else None
     summary = {"case": "waterfall", "height": H, "settings": to_dict(cfg), "n_particles": wf.layout.n,
                "n_fluid": wf.layout.n_fluid, "n_wall": wf.layout.n_wall, "wall_layers": wf.layout.layers,
                "dp": cfg.dp, "t_end": cfg.t_end, "dt": float(p.dt), "c0": float(p.c0), "n_steps": n,
                "zone": list(map(float, wf.zone(H))), "paper": PAPER,
                "velocity_convention": "state.vel = v_{n+1/2} used with x_{n+1} (leapfrog half-step lag)"}
     try:
-        res = simulate(wf.model, p, s0, wf.consts, n, observe=observe, frame_every=frame_every,
-                       frame_fields=_frame_fields(wf) if out is not None else None, progress=progress,
-                       fatal=FATAL_DEFAULT if fatal is None else fatal, on_frame=on_frame if writer else None,
-                       checkpoint_path=out / "checkpoint.npz" if out is not None else None, resume=resume)
+        res = simulate(Setup(wf.model, p, s0, wf.consts, n, {}), observe=observe,
+                       frames=rd.frames(frame_every, _frame_fields(wf)) if rd is not None else None,
+                       restart=rd.restart() if rd is not None else None, progress=progress,
+                       fatal=FATAL_DEFAULT if fatal is None else fatal)
     except SimulationError as e:
         summary.update(failed={"step": e.step, "time": e.time, "particle": e.particle, "flags": describe(e.flags),
                                "message": str(e)}, E_mean=None)
-        if writer:
-            writer.close()
-        if out is not None:
-            write_json(out / "summary.json", summary)
+        if rd is not None:
+            rd.close(prune=False)
+            rd.write_summary(summary)
         return summary
-    if writer:
-        writer.close(prune=True)
+    if rd is not None:
+        rd.close()
     o = {k: np.asarray(v, float) for k, v in res.observables.items()}
     t = res.times
     e0 = float(observe(s0, p, wf.consts)["E_total"])
@@ -215,54 +209,14 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
         summary["snapshots"] = snaps
         summary["paraview"] = "particles.pvd"
         if gif:
-            from jaxsph.io import animate_particles
             animate_particles(out / "waterfall.gif", frames, rect=wf.zone(H), xlim=xl, ylim=yl, vmin=0.0, vmax=vmax,
                               max_frames=60)
             summary["gif"] = "waterfall.gif"
-        write_json(out / "summary.json", summary)
+        rd.write_summary(summary)
     return summary
 
 
 # ---------------------------------------------------------------------------------------------- the sweep
-
-def batched_rollout(model, observe, params_b, state_b, consts, nbrs_b, n_steps: int, fatal: int = FATAL_DEFAULT,
-                    on_progress: Optional[Callable] = None, progress_every: int = 100, progress: bool = False):
-    """``n_steps`` of B members at once (leading axis B of params_b, state_b, nbrs_b; consts shared).
-
-    Like ``jaxsph.run.rollout`` under ``vmap``, except for the neighbour list: under ``vmap`` jax-md's
-    "rebuild only when a particle moved past skin/2" ``lax.cond`` becomes a select and the list is rebuilt
-    every step (measured 2.9x slower at B = 1); here ONE ``lax.cond`` on "any member needs a rebuild" guards
-    the vmapped update.  Differentiable (jvp) in params_b and state_b.  ``on_progress(k)`` (host function) is
-    called through ``jax.debug.callback`` every ``progress_every`` steps (the step counter is not batched, so
-    this is a real branch, not a per-step select).
-    Returns (final states, observables (B, n_steps), health (B,), nbrs)."""
-    from jaxsph.run import healthy, merge_flags
-    thr = (model.spec.skin / 2.0) ** 2
-    v_step = jax.vmap(model.step, in_axes=(0, 0, 0, None))
-    v_check = jax.vmap(model.check, in_axes=(0, 0, None))
-    v_obs = jax.vmap(observe, in_axes=(0, 0, None))
-    fn = nb.make(model.spec)
-    v_update = jax.vmap(fn.update)
-    B = state_b.pos.shape[0]
-
-    def body(carry, _):
-        state, nbrs, h, k = carry
-        d2 = jnp.sum((state.pos - nbrs.reference_position) ** 2, -1)
-        need = jnp.any(jax.lax.stop_gradient(d2) > thr)
-        nbrs = jax.lax.cond(need, lambda n: v_update(state.pos, n), lambda n: n, nbrs)
-        state = v_step(state, nbrs, params_b, consts)
-        h = merge_flags(h, *v_check(state, params_b, consts), k, fatal)
-        if on_progress is not None:
-            jax.lax.cond((k + 1) % progress_every == 0, lambda: jax.debug.callback(on_progress, k + 1),
-                         lambda: None)
-        return (state, nbrs, h, k + 1), v_obs(state, params_b, consts)
-
-    h0 = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,)), healthy())
-    (state, nbrs, h, _), obs = jax.lax.scan(body, (state_b, nbrs_b, h0, jnp.zeros((), jnp.int32)), None,
-                                            length=n_steps)
-    obs = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1), obs)
-    return state, obs, h, nbrs
-
 
 def _member_fns(wf: Waterfall, n_steps: int, on_progress: Optional[Callable] = None, progress_every: int = 100):
     """primal(H_b, nbrs_b) and with_tangent(H_b, nbrs_b): batched runs from heights H_b (B,)."""
@@ -271,7 +225,7 @@ def _member_fns(wf: Waterfall, n_steps: int, on_progress: Optional[Callable] = N
     def primal(Hb, nbrs):
         s0 = jax.vmap(wf.initial_state)(Hb)
         p = jax.vmap(wf.params)(Hb)
-        _, obs, health, nb_out = batched_rollout(wf.model, observe, p, s0, wf.consts, nbrs, n_steps,
+        _, obs, health, nb_out = batched_rollout(wf.model, p, s0, wf.consts, nbrs, n_steps, observe,
                                                  on_progress=on_progress, progress_every=progress_every)
         return obs, health, nb_out.did_buffer_overflow
 
@@ -315,9 +269,8 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     """Run the batch (see module doc); returns (raw dict of numpy arrays, Waterfall, timing dict).
 
     ``shard`` (None: when more than one device is present): the heights, the FD heights and their neighbour
-    lists are split over all devices along the batch axis (``jaxsph.sweep``, each group padded to a multiple
+    lists are split over all devices along the batch axis (``jaxsph.sharding``, each group padded to a multiple
     of the device count, the padding dropped); the results equal the unsharded sweep.  ``raw["n_devices"]``."""
-    from jaxsph.sweep import mesh_for, n_devices, shard_batch, unpad
     heights, members_fd, all_h = _members(heights, fd_step)
     cfg = make_config(overrides, height=max(all_h))
     wf = Waterfall(cfg)
@@ -325,9 +278,7 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     B, F = len(heights), len(members_fd)
     bar = None
     if progress and on_progress is None:  # a bar over the batch's scans (centre with tangents, FD members)
-        import sys
 
-        from tqdm.auto import tqdm
         groups = 2 if F else 1
         bar = tqdm(total=groups * n, unit="step", file=sys.stderr, dynamic_ncols=True, mininterval=1.0,
                    desc=f"{groups} batched scan{'s' if groups > 1 else ''} of {n} steps")
@@ -351,7 +302,7 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
     timing = {}
     mesh = mesh_for(shard)
     (hc, pad_c), (hf, pad_f) = shard_batch(hc, mesh), shard_batch(hf, mesh)
-    for _ in range(max_regrows + 1):
+    def attempt(nbrs):
         nb_c = shard_batch(jax.tree_util.tree_map(lambda x: x[:B], nbrs), mesh)[0]
         nb_f = shard_batch(jax.tree_util.tree_map(lambda x: x[B:], nbrs), mesh)[0]
         t0 = time.perf_counter()
@@ -369,13 +320,15 @@ def sweep_core(heights, overrides: Optional[dict] = None, fd_step: float = 0.01,
         out = jax.block_until_ready(comp(hc, hf, nb_c, nb_f))
         timing["wall_time_s"] = time.perf_counter() - t0
         over = bool(np.any(np.asarray(out[3]))) or (F and bool(np.any(np.asarray(out[4][2]))))
-        if not over:
-            break
-        nbrs = nb.grow_batch(fn, pos, wf.model.spec, nbrs, factor=1.25)
-    else:
+        return out, over
+
+    try:
+        out, nbrs, _ = nb.until_fits(attempt, nbrs, lambda n_: nb.grow_batch(fn, pos, wf.model.spec, n_),
+                                     max_regrows=max_regrows, n_steps=n)
+    except SimulationError:
         if bar is not None:
             bar.close()
-        raise SimulationError(int(Flag.NEIGHBOR_OVERFLOW), n, float("nan"), -1)
+        raise
     if bar is not None:
         bar.update(bar.total - bar.n)  # the last partial interval of each scan
         bar.close()
@@ -417,7 +370,8 @@ def sweep_mapped(heights, overrides: Optional[dict] = None, fd_step: float = 0.0
     consts = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,) + x.shape), wf.consts)
     steps = wf.n_steps if n_steps is None else int(n_steps)
     try:
-        res = simulate(wf.model, params, state0, consts, steps, wf.observer(), progress=progress, batched=True)
+        res = simulate(Setup(wf.model, params, state0, consts, steps, {}), observe=wf.observer(), progress=progress,
+                       batched=True)
     except SimulationError as e:
         member = e.member
         raise SimulationError(e.flags, e.step, e.time, e.particle,
@@ -430,7 +384,6 @@ def sweep_mapped(heights, overrides: Optional[dict] = None, fd_step: float = 0.0
            "health": health[:Bc], "obs_fd": {k: v[Bc:] for k, v in obs.items()} if members_fd else None,
            "health_fd": health[Bc:] if members_fd else None, "neighbor_capacity": int(res.capacity),
            "neighbor_regrows": int(res.regrows), "batch_particles": int(B * wf.layout.n)}
-    from jaxsph.bench import peak_rss_mb
     timing = {"wall_time_s": res.wall_time_s, "compile_time_s": res.compile_time_s, "batch_memory_mb": None,
               "peak_rss_mb": peak_rss_mb()}
     return raw, wf, timing
@@ -454,7 +407,6 @@ def sweep_waterfall(heights, overrides: Optional[dict] = None, out_dir: Optional
     if method == "auto":  # mapped chunks give no tangent and run on one device
         method = "vmap" if (autodiff or (shard is not False and jax.device_count() > 1)) else "map"
     if progress:
-        import sys
         print(f"waterfall sweep: {len(heights)} heights + {2 * len(heights) if fd_step else 0} FD members, "
               + ("in one batched simulation, member after member per chunk" if method == "map"
                  else "in one vmapped jit call"),
@@ -537,7 +489,7 @@ def benchmark_step_rate(overrides: Optional[dict] = None, n_steps: int = 300) ->
     cfg = make_config(overrides)
     wf = Waterfall(cfg)
     p = wf.params()
-    res = simulate(wf.model, p, wf.initial_state(cfg.height), wf.consts, n_steps, observe=wf.observer(),
+    res = simulate(Setup(wf.model, p, wf.initial_state(cfg.height), wf.consts, n_steps, {}), observe=wf.observer(),
                    progress=False)
     rate = wf.layout.n * n_steps / res.wall_time_s
     return {"dp": cfg.dp, "n_particles": wf.layout.n, "n_fluid": wf.layout.n_fluid, "n_wall": wf.layout.n_wall,

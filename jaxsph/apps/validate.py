@@ -15,6 +15,7 @@ import numpy as np
 from jaxsph import eos
 from jaxsph.config import override
 from jaxsph.run import simulate
+from jaxsph.scenes import dam_break, hydrostatic, poiseuille
 
 # the measured reference data ship with the package (copied from the project's shared/reference, README there)
 REFERENCE = Path(os.environ.get("JAXSPH_REFERENCE", Path(__file__).resolve().parent / "data" / "reference"))
@@ -40,10 +41,9 @@ def _result(case, metric, error, tol, setup, res, **extra):
 
 
 def validate_hydrostatic(overrides=None, progress=False):
-    from jaxsph.scenes import hydrostatic
     cfg = override(hydrostatic.HydrostaticConfig(alpha=0.1, dp=0.02), overrides or {})
     s = hydrostatic.build(cfg)
-    res = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, progress=progress)
+    res = simulate(s, progress=progress)
     f = np.asarray(s.consts.is_fluid)
     rho = np.asarray(res.state.rho)[f]
     prs = np.asarray(eos.pressure(s.model.physics.eos, rho, s.params))
@@ -61,10 +61,9 @@ def validate_hydrostatic(overrides=None, progress=False):
 
 
 def validate_dam_break(overrides=None, progress=False, shift_max=0.2):
-    from jaxsph.scenes import dam_break
     cfg = override(dam_break.DamBreakConfig(), overrides or {})
     s = dam_break.build(cfg)
-    res = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, observe=dam_break.front_observer(s),
+    res = simulate(s, observe=dam_break.front_observer(s),
                    progress=progress)
     a = s.meta["a"]
     T = res.times * math.sqrt(2 * cfg.g / a)
@@ -88,10 +87,9 @@ CASES = {"hydrostatic": validate_hydrostatic, "dam_break": validate_dam_break}
 
 
 def validate_poiseuille(overrides=None, progress=False):
-    from jaxsph.scenes import poiseuille
     cfg = override(poiseuille.PoiseuilleConfig(), overrides or {})
     s = poiseuille.build(cfg)
-    res = simulate(s.model, s.params, s.state0, s.consts, s.n_steps, progress=progress)
+    res = simulate(s, progress=progress)
     f = np.asarray(s.consts.is_fluid)
     y = np.asarray(res.state.pos)[f, 1] - s.meta["y0"]
     u = np.asarray(res.state.vel)[f, 0]

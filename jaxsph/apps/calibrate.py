@@ -28,9 +28,9 @@ capacity, the previous sizing, gave 60, and the gradient took 0.25 against 0.16 
 grows the list by 1.25x, recompiles and is taken again (up to ``MAX_REGROWS`` times; then the step is skipped
 as above); the result records ``neighbor_capacity`` and ``neighbor_regrows``.
 
-The front observable is not max(x) (not smooth) but ``gradients.soft_front``: a log-sum-exp of the fluid x
+The front observable is not max(x) (not smooth) but ``observables.soft_front``: a log-sum-exp of the fluid x
 with temperature ``front_temperature`` (default dp); the hard max is recorded alongside for the reported
-errors.  The pressure probes are ``gradients.pressure_probe``: kernel-weighted averages of the fluid pressures.
+errors.  The pressure probes are ``observables.pressure_probe``: kernel-weighted averages of the fluid pressures.
 """
 
 from __future__ import annotations
@@ -38,19 +38,27 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from jaxsph import gradients as G
 from jaxsph import neighbors as nb
+from jaxsph import observables as ob
+from jaxsph.apps.validate import reference_csv
 from jaxsph.config import ConfigError, override, setting, to_dict
+from jaxsph.flags import SimulationError
+from jaxsph.integrate import choose_dt
+from jaxsph.run import REMAT_POLICIES
+from jaxsph.scenes import dam_break
 
 CONSTANTS = ("c0", "rho0", "gamma", "alpha")
 NEIGHBOR_HEADROOM = 1.2  # x the neighbour slots the probe runs needed (gradients.allocate_neighbors)
-MAX_REGROWS = 4  # neighbour-list regrows (x 1.25 each, one recompilation each) before an overflow skips a step
+MAX_REGROWS = 4  # neighbour-list regrows (x neighbors.GROWTH each, one recompilation each) before an overflow skips a step
 EXPERIMENTS = ("twin", "martin_moyce", "buchner")
 MM_A = 0.05715  # Martin & Moyce column width (m)
 BUCHNER_H = 0.6  # Buchner column height (m)
@@ -91,7 +99,7 @@ class CalibrationConfig:
     gradient: str = setting("auto", choices=G.GRADIENT_MODES,
                             doc="auto: forward mode (one jvp per constant) for up to 2 fitted constants, up to 4 at "
                                 "<= 2 000 particles (gradients.gradient_mode), else reverse mode")
-    checkpoint: str = setting("auto", choices=G.CHECKPOINTS, doc="reverse-mode memory option")
+    remat: str = setting("auto", choices=REMAT_POLICIES, doc="reverse-mode memory option (rematerialisation)")
     truncate: Optional[int] = setting(None, "steps", 0, None, "truncate the backward pass after K steps")
     dtype: str = setting("float64", choices=("float32", "float64"), doc="floating point precision")
 
@@ -119,7 +127,6 @@ def fit_adam(value_and_grad: Callable, x0: dict, iterations: int, learning_rate:
     ``value_and_grad(x: dict) -> (loss, grad dict d loss / d x, ok: bool)``; ``ok`` False (a fatal flag or a
     neighbour overflow) or a non-finite loss / gradient skips the step: neither the optimiser state nor the
     parameters change.  Returns the history and the best (lowest-loss) parameters."""
-    import optax
 
     names = list(x0)
     sched = optax.exponential_decay(learning_rate, max(1, iterations - 1), lr_final / learning_rate)
@@ -184,8 +191,6 @@ def fit_adam(value_and_grad: Callable, x0: dict, iterations: int, learning_rate:
 
 def _scene(cfg: CalibrationConfig, c_cap: float):
     """(setup, DamBreakConfig) with dt fixed for sound speeds up to c_cap."""
-    from jaxsph.scenes import dam_break
-    from jaxsph.integrate import choose_dt
     if cfg.experiment == "buchner":
         H = BUCHNER_H
         base = dict(width=2 * H, height_ratio=0.5, tank_length=5.366 / 2, dp=cfg.dp or H / 8, t_end=cfg.t_end
@@ -237,20 +242,20 @@ def make_problem(cfg: CalibrationConfig):
     dt = float(setup.params.dt)
     # sized by plain runs at the start and the true constants (a differentiable run cannot grow its list); a
     # gradient that overflows it grows the list and is taken again (value_and_grad below)
-    from jaxsph.flags import SimulationError
     probe_vals = {"start": start, **({"true": {**start, **true}} if true else {})}
     lists = []
     for which, vals in probe_vals.items():
         try:
             p = G.with_theta(setup.params, vals)  # the start of make_loss: hydrostatic at these constants
-            lists.append(G.allocate_neighbors(setup, NEIGHBOR_HEADROOM, state0=G.initial_state(setup, p),
+            lists.append(G.allocate_neighbors(setup, NEIGHBOR_HEADROOM, state0=dam_break.column_state(setup, p),
                                               probe_steps=n_steps, probe_params=[p]))
         except SimulationError as e:
             raise RuntimeError(f"calibrate: the plain run at the {which} constants, which sizes the neighbour "
                                f"list, failed: {e}") from None
     nbrs_now = [max(lists, key=lambda n: n.max_occupancy)]
     nbr_fn = nb.make(setup.model.spec)
-    front = G.soft_front(setup, cfg.front_temperature)
+    start_state = dam_break.column_state_fn(setup)
+    front = ob.soft_front(setup, cfg.front_temperature)
     x0 = float(meta["origin"][0])
     fluid = setup.consts.is_fluid
 
@@ -258,7 +263,7 @@ def make_problem(cfg: CalibrationConfig):
         probes = [[L, 0.2 * H]]
     else:
         probes = [[0.5 * dp, 0.2 * H], [0.5 * a, 0.5 * dp]]
-    probe = G.pressure_probe(setup, probes)
+    probe = ob.pressure_probe(setup, probes)
 
     def observe(state, p, consts):
         hard = jnp.max(jnp.where(fluid, state.pos[:, 0], -jnp.inf)) - x0 + 0.5 * dp
@@ -276,10 +281,10 @@ def make_problem(cfg: CalibrationConfig):
     regrows = []  # neighbour capacities after each regrow
 
     def grow_list():
-        """True when the list was grown (x 1.25), False when MAX_REGROWS is spent."""
+        """True when the list was grown (x neighbors.GROWTH), False when MAX_REGROWS is spent."""
         if len(regrows) >= MAX_REGROWS:
             return False
-        nbrs_now[0] = nb.grow(nbr_fn, setup.state0.pos, setup.model.spec, nbrs_now[0], 1.25)
+        nbrs_now[0] = nb.grow(nbr_fn, setup.state0.pos, setup.model.spec, nbrs_now[0])
         regrows.append(int(nbrs_now[0].max_occupancy))
         return True
 
@@ -291,7 +296,8 @@ def make_problem(cfg: CalibrationConfig):
             key = int(nbrs_now[0].max_occupancy)
             if key not in observed:
                 observed[key] = jax.jit(G.make_loss(setup, n_steps, lambda o, s: jnp.zeros(()), observe,
-                                                    nbrs=nbrs_now[0], checkpoint="none", with_aux=True))
+                                                    nbrs=nbrs_now[0], initial_state=start_state, remat="none",
+                                                    with_aux=True))
             _, (obs, health, ovf) = observed[key](th)
             if not bool(ovf) or not grow_list():
                 return jax.device_get(obs), health, bool(ovf)
@@ -329,7 +335,6 @@ def make_problem(cfg: CalibrationConfig):
                         pressure_rel_rms=float(np.sqrt(np.mean((pr - data_p) ** 2)) / float(np.std(data_p))))
         obs_t, obs_ref = t[sel], {"front Z": data_front, "pressure P": data_p}
     elif cfg.experiment == "martin_moyce":
-        from jaxsph.validate import reference_csv
         ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
         Tsim = t * math.sqrt(2 * dcfg.g / a)
         m = (ref["T"] > 0) & (ref["T"] <= Tsim[-1])
@@ -349,7 +354,6 @@ def make_problem(cfg: CalibrationConfig):
             return out
         obs_t, obs_ref = Tr, {"Martin & Moyce Z": Zr}
     else:
-        from jaxsph.validate import reference_csv
         ref = reference_csv("buchner_2002_2d_dambreak_pressure.csv")
         order = np.argsort(ref["T"])
         Tref, Pref = ref["T"][order], ref["P"][order]
@@ -381,8 +385,8 @@ def make_problem(cfg: CalibrationConfig):
     def gradient_fn():
         key = int(nbrs_now[0].max_occupancy)
         if key not in compiled:
-            loss = G.make_loss(setup, n_steps, loss_of_obs, observe, nbrs=nbrs_now[0],
-                               checkpoint="none" if mode == "forward" else cfg.checkpoint, truncate=cfg.truncate,
+            loss = G.make_loss(setup, n_steps, loss_of_obs, observe, nbrs=nbrs_now[0], initial_state=start_state,
+                               remat="none" if mode == "forward" else cfg.remat, truncate=cfg.truncate,
                                with_aux=True)
             compiled.clear()
             compiled[key] = jax.jit(G.value_and_grad(lambda th: loss({**fixed, **th}), mode=mode, has_aux=True))
@@ -397,7 +401,6 @@ def make_problem(cfg: CalibrationConfig):
                 break
         ok = int(health.step) < 0 and not bool(ovf)
         return float(val), {k: float(g[k]) for k in x}, ok
-    from types import SimpleNamespace
     return SimpleNamespace(**{k: v for k, v in locals().items() if k not in ("SimpleNamespace",)})
 
 
@@ -414,7 +417,7 @@ def calibrate(cfg: CalibrationConfig, progress: bool = True) -> dict:
     if progress:
         print(f"calibrate {cfg.experiment}: fit {', '.join(names)}; {int(setup.state0.pos.shape[0])} particles, "
               f"{n_steps} steps of dt = {dt:.3g} s, gradient {P.mode}, "
-              f"checkpoint {cfg.checkpoint}", flush=True)
+              f"remat {cfg.remat}", flush=True)
     hist = fit_adam(value_and_grad, {k: start[k] for k in names}, cfg.iterations, cfg.learning_rate,
                     cfg.lr_final, cfg.clip, lower, upper, cfg.max_bad_steps, progress)
     recovered = params_of(hist["best"])

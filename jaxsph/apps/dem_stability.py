@@ -18,9 +18,18 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph import enable_x64
 from jaxsph import neighbors as nb
 from jaxsph.config import ConfigError, override
+from jaxsph.dem import walls as wl
+from jaxsph.dem.contact import elastic_energy, hertz_oracle
+from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, choose_dt, contact_duration, initial_state, make_model
 from jaxsph.flags import SimulationError
+from jaxsph.neighbors import NeighborSpec
+from jaxsph.run import simulate
+from jaxsph.scenes import dem_bounce as db
+from jaxsph.scenes import dem_impact as di
+from jaxsph.scenes.common import Setup
 
 
 def _row(name, settings):
@@ -52,12 +61,11 @@ def _overlap_observer(wall_h=None):
 
 def _run(row, setup, observe, check_fn):
     """Run ``setup`` with ``simulate``; fill the row; ``check_fn(setup, result) -> (drift, check dict)``."""
-    from jaxsph.run import simulate
     row["dt"] = float(setup.params.dt)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res = simulate(setup.model, setup.params, setup.state0, setup.consts, setup.n_steps, observe=observe,
+            res = simulate(setup, observe=observe,
                            progress=False, chunk=50)
         drift, check = check_fn(setup, res)
         row.update(completed=True, energy_drift=drift, check=check, wall_crossings=0, outcome="reached t_end",
@@ -68,7 +76,6 @@ def _run(row, setup, observe, check_fn):
 
 
 def _bounce(e, quick):
-    from jaxsph.scenes import dem_bounce as db
     sets = {"restitution": repr(e), "t_factor": "20"}  # a heavily damped bounce separates slowly
     row = _row(f"DEM bounce e = {e}", dict(scene="dem_bounce", **sets))
     try:
@@ -91,7 +98,6 @@ def _bounce(e, quick):
 
 def _impact(name, sets):
     """Chung & Ooi impact (default test 1, two spheres, e = 1, float64) with ``sets`` applied."""
-    from jaxsph.scenes import dem_impact as di
     row = _row(name, dict(scene="dem_impact", **sets))
     try:
         cfg = override(di.DemImpactConfig(), sets)
@@ -119,10 +125,6 @@ def _impact(name, sets):
 def _mass_ratio(ratio=1000.0):
     """Head-on elastic impact of spheres with mass ratio 1:``ratio`` (radius ratio ratio^(1/3)), test-1 glass.
     Automatic dt from the smallest particle; checked against the rigid-body result for e = 1."""
-    from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, choose_dt, contact_duration, initial_state, make_model
-    from jaxsph.neighbors import NeighborSpec
-    from jaxsph import enable_x64
-    from jaxsph.scenes.common import Setup
     enable_x64()  # this case runs in float64
     E, nu, rho, v = 4.8e10, 0.2, 2800.0, 1.0
     R_big = 0.01
@@ -142,7 +144,6 @@ def _mass_ratio(ratio=1000.0):
     p = DEMParams(dt=dt, g=0.0, density=rho, youngs=E, poisson=nu, restitution=1.0, wall_restitution=1.0,
                   dt_max=dt_max)
     p = DEMParams(*(jnp.asarray(x, dtype) for x in p))
-    from jaxsph.dem.contact import hertz_oracle
     ms = m_s * m_b / (m_s + m_b)
     rs = R_small * R_big / (R_small + R_big)
     t_real = hertz_oracle(E / (2 * (1 - nu ** 2)), rs, ms, v)[2]
@@ -170,11 +171,6 @@ def _overlapping_start(n_side=20, overlap=0.1):
     """A 2-D block of n_side^2 equal particles on a square lattice of spacing 2R(1 - overlap) (every neighbour
     pair overlapping by 2 overlap R) in a closed box, e = 0.5, gravity on.  The automatic dt takes the speed the
     stored elastic energy can give a pair (sqrt(2 U(delta0) / m*)) as the approach speed."""
-    from jaxsph.dem import walls as wl
-    from jaxsph.dem.contact import elastic_energy
-    from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, choose_dt, contact_duration, initial_state, make_model
-    from jaxsph.neighbors import NeighborSpec
-    from jaxsph.scenes.common import Setup
     R, E, nu, rho, e = 0.005, 1e7, 0.3, 2500.0, 0.5
     a = 2.0 * R * (1.0 - overlap)
     row = _row(f"DEM start overlapping by {2 * overlap:g} R", dict(scene="overlapping block", n=n_side ** 2,
@@ -217,7 +213,6 @@ def stability_rows(quick: bool = False, log=print) -> list:
     rows.append(_impact("DEM stiffness x1000 (E = 4.8e13 Pa)", {"youngs_modulus": "4.8e13"}))
     rows.append(_mass_ratio(1000.0))
     rows.append(_overlapping_start(12 if quick else 20))
-    from jaxsph.scenes import dem_impact as di
     base = di.build(di.DemImpactConfig())
     dt_max = float(base.params.dt_max)
     for f in (0.5, 1.0, 2.0):
