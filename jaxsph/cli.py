@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -182,22 +183,24 @@ def _floats(name, text):
         vals = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise ConfigError(f"--{name}: expected comma-separated numbers, got {text!r}") from None
-    if not vals or any(not (x > 0) for x in vals):
-        raise ConfigError(f"--{name}: expected positive numbers, got {text!r}")
+    if not vals:
+        raise ConfigError(f"--{name}: expected at least one number, got {text!r}")
+    if any(not (0 < x < math.inf) for x in vals):
+        raise ConfigError(f"--{name}: expected positive finite numbers, got {text!r}")
     return vals
 
 
 def cmd_sweep(args):
     ov = _overrides(args)
     if args.scene == "waterfall":
-        heights = _floats("heights", args.heights or "0.35,0.45,0.55")
+        heights = _floats("heights", "0.35,0.45,0.55" if args.heights is None else args.heights)
         _, cfg = resolve_config("waterfall", ov)
         if args.batching == "map" and not args.no_autodiff:
             raise ConfigError("--batching: invalid value 'map' with autodiff, allowed: vmap, auto (or add --no-autodiff)")
         return sweep_waterfall(heights, ov, Path(args.out) if args.out else Path("runs/waterfall_sweep"),
                                progress=not args.json, autodiff=not args.no_autodiff, method=args.batching)
     if args.scene == "dem_bounce":
-        es = _floats("restitution", args.restitution or "0.1,0.3,0.5,0.7,0.9")
+        es = _floats("restitution", "0.1,0.3,0.5,0.7,0.9" if args.restitution is None else args.restitution)
         if any(e > 1 for e in es):
             raise ConfigError(f"--restitution: values must be in (0, 1], got {args.restitution!r}")
         return sweep_dem_bounce(es, ov)

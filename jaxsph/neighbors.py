@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,14 +29,18 @@ from jaxsph.flags import Flag, SimulationError
 GROWTH = 1.25
 MAX_REGROWS = 6  # regrows of a fixed-capacity run before it is given up (``until_fits``)
 
-class NeighborSpec(NamedTuple):
-    """Static description of a neighbour search: box (m) per axis, cutoff and skin (m), periodicity."""
+@dataclasses.dataclass(frozen=True)
+class NeighborSpec:
+    """Static (hashable) description of a neighbour search: box (m) per axis, cutoff and skin (m), periodicity."""
     box: tuple
     cutoff: float
     skin: float
     periodic: bool = False
     capacity_multiplier: float = 1.25
     wall_from: int | None = None  # rows >= wall_from are walls: wall-wall pairs are left out of the list
+
+    def __post_init__(self):
+        object.__setattr__(self, "box", tuple(float(b) for b in self.box))
 
 
 def displacement_fn(spec: NeighborSpec):

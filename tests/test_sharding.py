@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from jaxsph import sharding
-from jaxsph.apps import sweep_demo
 
 ROOT = Path(__file__).resolve().parents[1]
 SCALES = [0.6, 0.8, 1.0]  # sound-speed factors of the demo dam break: 3 members, padded to 4 devices

@@ -1,5 +1,6 @@
 """Engine invariants and consistency: momentum, jit = eager, vmap = loop, overflow recovery, traced terms."""
 
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -78,6 +79,29 @@ def test_vmap_over_sound_speed_equals_separate_runs():
     assert np.abs(np.asarray(batch.rho[0]) - np.asarray(batch.rho[1])).max() > 1e-3  # the members differ
 
 
+
+def test_batched_rollout_equals_separate_runs_and_rebuilds_once_per_batch():
+    """``batched_rollout`` (one rebuild test for the batch) = ``rollout`` member by member (positions, densities,
+    observables, flags), with the members started apart so that their own rebuild steps differ."""
+    from jaxsph.run import batched_rollout
+    model, p, s0, c = periodic_box(viscosity="artificial")
+    fn = nb.make(model.spec)
+    c0s = jnp.asarray([8.0, 12.0, 10.0], jnp.float32)
+    starts = [s0, s0._replace(vel=1.5 * s0.vel), s0._replace(vel=0.5 * s0.vel)]
+    observe = lambda st, pp, cc: {"ke": jnp.sum(st.vel ** 2)}
+    nbrs = nb.allocate_batch(fn, jnp.stack([s.pos for s in starts]), model.spec)
+    pb = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[p._replace(c0=x) for x in c0s])
+    sb = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *starts)
+    st, obs, health, _ = jax.jit(lambda pb, sb, nn: batched_rollout(model, pb, sb, c, nn, 150, observe))(pb, sb, nbrs)
+    assert obs["ke"].shape == (3, 150) and health.flags.shape == (3,)
+    one_list = nb.allocate(fn, s0.pos, model.spec)
+    for b in range(3):
+        single, o1, h1, _ = rollout(model, p._replace(c0=c0s[b]), starts[b], c, one_list, 150, observe)
+        np.testing.assert_allclose(np.asarray(st.pos[b]), np.asarray(single.pos), atol=2e-6)
+        np.testing.assert_allclose(np.asarray(st.rho[b]), np.asarray(single.rho), rtol=2e-5)
+        np.testing.assert_allclose(np.asarray(obs["ke"][b]), np.asarray(o1["ke"]), rtol=2e-5)
+        assert int(health.flags[b]) == int(h1.flags)
+
 def _stack(*trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
@@ -114,7 +138,7 @@ def test_wall_wall_pairs_are_left_out_and_change_nothing():
     s = dam_break.build(override(dam_break.DamBreakConfig(), dict(dp=str(0.05715 / 8), t_end="0.01")))
     n, nf = s.state0.pos.shape[0], int(np.sum(np.asarray(s.consts.is_fluid)))
     assert s.model.spec.wall_from == nf
-    full_spec = s.model.spec._replace(wall_from=None)
+    full_spec = dataclasses.replace(s.model.spec, wall_from=None)
     lean = nb.allocate(nb.make(s.model.spec), s.state0.pos, s.model.spec)
     full = nb.allocate(nb.make(full_spec), s.state0.pos, full_spec)
     rows = lambda nbrs, i: set(np.asarray(nbrs.idx[i]).tolist()) - {n}

@@ -14,7 +14,7 @@ from jaxsph.run.body import Carry
 from jaxsph.run.driver import Frames, Restart, RunResult, simulate, simulate_fixed
 from jaxsph.run.health import FATAL_DEFAULT, Health, healthy, merge_flags, merge_health, raise_on
 from jaxsph.run.remat import REMAT_POLICIES, Remat, choose_remat, default_memory_budget_gb, remat_costs, reverse_memory
-from jaxsph.run.rollout import rollout
+from jaxsph.run.pure import rollout
 from jaxsph.run.rundir import RunDir
 
 __all__ = ["FATAL_DEFAULT", "REMAT_POLICIES", "Carry", "Frames", "Health", "Remat", "Restart", "RunDir", "RunResult",

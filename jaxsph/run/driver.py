@@ -34,7 +34,7 @@ from jaxsph.run.batched import batched_rollout
 from jaxsph.run.body import Carry, body_fn, initial_carry, overflowed
 from jaxsph.run.health import FATAL_DEFAULT, Health, healthy, raise_on
 from jaxsph.run.remat import Remat, as_remat, default_memory_budget_gb
-from jaxsph.run.rollout import rollout
+from jaxsph.run.pure import rollout
 from jaxsph.sharding import mesh_for, shard_batch, unpad
 
 

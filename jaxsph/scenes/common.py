@@ -98,6 +98,18 @@ def check_dtype(cfg):
             jax.config.update("jax_enable_x64", True)
 
 
+def snapped(field: str, value: float, dp: float, rows: int = 1) -> float:
+    """``value`` (m) snapped down to whole particle rows (a multiple of ``dp``); ``ConfigError`` naming ``field``
+    when fewer than ``rows`` rows fit, before anything is placed or divided by."""
+    if not (dp > 0 and math.isfinite(dp)):
+        raise ConfigError(f"dp: must be a positive number of metres, got {dp!r}")
+    n = math.floor(value / dp + 1e-6)
+    if n < rows:
+        raise ConfigError(f"{field}: {value:g} m holds under {rows} particle row{'s' if rows > 1 else ''} at dp = "
+                          f"{dp:g} m; allowed: {field} >= {rows * dp:g} m (or a smaller dp)")
+    return n * dp
+
+
 def fluid_count_error(n, what):
     if n < 1:
         raise ConfigError(f"dp: too coarse, the {what} holds no particle")

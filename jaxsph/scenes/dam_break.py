@@ -21,6 +21,7 @@ from jaxsph.scenes.common import (
     cast_state,
     check_dtype,
     fluid_count_error,
+    snapped,
     hydrostatic_density,
     n_steps_for,
     params_from,
@@ -44,8 +45,8 @@ def build(cfg: DamBreakConfig) -> Setup:
     check_dtype(cfg)
     ph = physics_from(cfg)
     # the column is snapped to whole particle rows and columns (a and H as placed)
-    a = math.floor(cfg.width / cfg.dp + 1e-6) * cfg.dp
-    H = math.floor(cfg.width * cfg.height_ratio / cfg.dp + 1e-6) * cfg.dp
+    a = snapped("width", cfg.width, cfg.dp)
+    H = snapped("height_ratio", cfg.width * cfg.height_ratio, cfg.dp)  # the column height (m)
     L = cfg.tank_length * a
     layers = int(math.ceil(ph.cutoff / cfg.dp))
     v_ref = math.sqrt(2 * cfg.g * H)

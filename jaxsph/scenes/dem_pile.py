@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from jaxsph.config import ConfigError, setting
+from jaxsph.scenes.geometry import check_particle_budget
 from jaxsph.dem import walls as wl
 from jaxsph.dem.step import (
     Consts,
@@ -70,6 +71,7 @@ def build(cfg: DemPileConfig) -> Setup:
     dim, R, n = cfg.dim, cfg.radius, cfg.n_particles
     if n < 1:
         raise ConfigError("n_particles: must be >= 1")
+    check_particle_budget(n, dim)
     a = 2.05 * R
     depth = cfg.depth_layers if dim == 3 else 1
     per_layer = n / depth

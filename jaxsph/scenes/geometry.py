@@ -2,13 +2,52 @@
 
 from __future__ import annotations
 
+import math
+import os
+
 import numpy as np
+
+from jaxsph.config import ConfigError
+
+# Host memory one particle of a run needs, from the peak RSS of the bench runs (studies/results/bench_full.json,
+# slope between its two largest sizes): 2-D SPH 38 300 -> 146 276 particles 1 147 -> 1 509 MB (3.4 KB per
+# particle, 30 neighbour slots); 3-D SPH at 29 791 particles, 138 slots, 3.45 GB (~ 85 KB per particle over the
+# 2-D base).  Rounded up: a placement that would need more than MEMORY_FRACTION of this machine's RAM is refused
+# before anything is allocated.
+BYTES_PER_PARTICLE = {1: 4_000, 2: 4_000, 3: 100_000}
+MEMORY_FRACTION = 0.8
+
+
+def machine_memory_bytes() -> float:
+    """Physical memory of this machine (bytes)."""
+    return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+
+
+def check_particle_budget(n: float, dim: int, dp: float | None = None, what: str = "the scene") -> None:
+    """``ConfigError`` when ``n`` particles in ``dim`` dimensions would not fit in this machine's memory
+    (``BYTES_PER_PARTICLE``): naming ``dp`` and the smallest spacing that would fit, or, without ``dp``, naming
+    ``n_particles`` and the largest count that would."""
+    need = float(n) * BYTES_PER_PARTICLE[int(dim)]
+    have = MEMORY_FRACTION * machine_memory_bytes()
+    if need > have and dp is None:
+        raise ConfigError(f"n_particles: {n:,.0f} particles (about {need / 2**30:,.1f} GB) are more than this "
+                          f"machine's {have / 2**30:.0f} GB allow; allowed: n_particles <= "
+                          f"{int(have / BYTES_PER_PARTICLE[int(dim)]):,}")
+    if need > have:
+        dp_min = dp * (need / have) ** (1.0 / dim)
+        raise ConfigError(f"dp: {dp:g} m places {n:,.0f} particles in {what} (about {need / 2**30:,.1f} GB), more than "
+                          f"this machine's {have / 2**30:.0f} GB allow; allowed: dp >= {dp_min:.3g} m")
 
 
 def lattice(lo, hi, dp):
-    """Centres of the cells of size dp filling the box [lo, hi) (any dimension)."""
+    """Centres of the cells of size dp filling the box [lo, hi) (any dimension).  Refuses (``ConfigError``)
+    a spacing that is not a positive number or whose particle count would not fit in memory."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    n = np.maximum(np.floor((hi - lo) / dp + 1e-6).astype(int), 0)  # never past hi (walls sit there)
+    if not (dp > 0 and math.isfinite(dp)):
+        raise ConfigError(f"dp: must be a positive number of metres, got {dp!r}")
+    counts = np.maximum(np.floor((hi - lo) / dp + 1e-6), 0)  # never past hi (walls sit there)
+    check_particle_budget(float(np.prod(counts)), len(lo), dp, "one block")
+    n = counts.astype(int)
     axes = [lo[d] + dp * (0.5 + np.arange(n[d])) for d in range(len(lo))]
     grid = np.meshgrid(*axes, indexing="ij")
     return np.stack([g.ravel() for g in grid], -1)

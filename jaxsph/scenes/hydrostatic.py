@@ -21,6 +21,7 @@ from jaxsph.scenes.common import (
     cast_state,
     check_dtype,
     fluid_count_error,
+    snapped,
     hydrostatic_density,
     n_steps_for,
     params_from,
@@ -41,12 +42,12 @@ class HydrostaticConfig(SPHSettings):
 def build(cfg: HydrostaticConfig) -> Setup:
     check_dtype(cfg)
     ph = physics_from(cfg)
+    # the tank is snapped to whole particle rows and columns, so walls touch the fluid lattice
+    width = snapped("width", cfg.width, cfg.dp)
+    depth = snapped("depth", cfg.depth, cfg.dp)
     layers = int(math.ceil(ph.cutoff / cfg.dp))
     v_ref = math.sqrt(2 * cfg.g * cfg.depth)
     p = params_from(cfg, ph, v_ref)
-    # the tank is snapped to whole particle rows and columns, so walls touch the fluid lattice
-    width = math.floor(cfg.width / cfg.dp + 1e-6) * cfg.dp
-    depth = math.floor(cfg.depth / cfg.dp + 1e-6) * cfg.dp
     fluid = geometry.lattice([0.0, 0.0], [width, depth], cfg.dp)
     fluid_count_error(len(fluid), "tank")
     wall, normal = geometry.box_walls([0.0, 0.0], [width, depth + 2 * ph.cutoff], cfg.dp, layers)

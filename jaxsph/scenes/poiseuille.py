@@ -15,7 +15,8 @@ import numpy as np
 from jaxsph.config import setting
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.scenes import geometry
-from jaxsph.scenes.common import Setup, SPHSettings, cast_state, check_dtype, n_steps_for, params_from, physics_from
+from jaxsph.scenes.common import (Setup, SPHSettings, cast_state, check_dtype, n_steps_for, params_from, physics_from,
+                                  snapped)
 from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
 
@@ -46,7 +47,7 @@ def series(y, t, L, F, nu, terms=50):
 def build(cfg: PoiseuilleConfig) -> Setup:
     check_dtype(cfg)
     ph = physics_from(cfg, gravity=False, body=True, no_slip=True, wall="dummy")
-    L = math.floor(cfg.channel / cfg.dp + 1e-6) * cfg.dp  # snapped to whole rows so the walls touch the lattice
+    L = snapped("channel", cfg.channel, cfg.dp, rows=2)  # whole rows, so the walls touch the lattice
     u_max = cfg.force * L**2 / (8 * cfg.nu)
     p = params_from(cfg, ph, u_max, body=cfg.force)
     layers = int(math.ceil(ph.cutoff / cfg.dp))

@@ -53,6 +53,7 @@ from jaxsph.flags import Flag
 from jaxsph.integrate import choose_dt
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.params import SPHParams
+from jaxsph.scenes.geometry import check_particle_budget
 from jaxsph.scenes.common import Setup, SPHSettings, check_dtype, physics_from
 from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
@@ -160,6 +161,9 @@ class Layout:
         walls = [self.n_shelf_x * L, L * self.n_face, L * self.n_back, self.n_floor_x * L, L * self.n_right_y]
         self.n_wall = int(sum(walls))
         self.n = self.n_fluid + self.n_wall
+        check_particle_budget(self.n, 2, dp, "the waterfall")
+        if self.n_fluid < 1:
+            raise ConfigError(f"dp: {dp:g} m is too coarse, the waterfall's fluid holds no particle")
         # Index of the first top-row shelf particle: its y is H - dp/2 (used to read H back from a state).
         self.i_shelf = self.n_fluid
         # Physical -> box offsets: x margin for the back wall, y margin for the face's basement.

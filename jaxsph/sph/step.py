@@ -8,6 +8,8 @@ are traced; walls (non-fluid particles) never move.
 
 from __future__ import annotations
 
+import dataclasses
+
 from typing import Callable, NamedTuple, Optional
 
 import jax.numpy as jnp
@@ -56,7 +58,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
     _, shift = space.periodic(jnp.asarray(spec.box)) if spec.periodic else space.free()
     split = n_fluid is not None
     if split:
-        spec = spec._replace(wall_from=int(n_fluid))
+        spec = dataclasses.replace(spec, wall_from=int(n_fluid))
     F = slice(0, n_fluid) if split else slice(None)  # rows that carry fluid terms
     W = slice(n_fluid, None) if split else slice(None)  # rows that carry wall terms
 
