@@ -237,8 +237,19 @@ def cmd_bench(args):
     return bench(_overrides(args), quick=args.quick)
 
 
+def _version():
+    """The installed distribution's version (``importlib.metadata``); "unknown" when jaxsph is not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("jaxsph")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 def build_parser():
     p = _Parser(prog="jaxsph", description=__doc__.split("\n")[0])
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
 
     def common(sp):
