@@ -7,6 +7,7 @@ A page asks for a table with an HTML comment (invisible where the markdown is re
     <!-- jaxsph:bench full -->                  studies/results/bench_full.json (or "quick": bench_quick.json)
     <!-- jaxsph:error-vs-runtime -->            studies/results/error_vs_runtime.json
     <!-- jaxsph:stability -->                   studies/results/stability.json
+    <!-- jaxsph:waterfall-heights studies/results/X.json -->   a waterfall height sweep's mean zone energies
     <!-- jaxsph:provenance studies/results/X.json -->   the file's commit, date and machine
 
 Every table states where its numbers come from: the file, the commit that last wrote it and its date (from
@@ -220,12 +221,30 @@ def stability(_arg: str) -> str:
             f"(reduced: `jaxsph study stability --quick --json`).")
 
 
+# ------------------------------------------------------------------------------------ waterfall height sweep
+def waterfall_heights(rel: str) -> str:
+    d = _json(rel)
+    r = d["default"]
+    paper = dict(zip(d["paper"]["heights"], d["paper"]["E_mean"]))
+    rows = [[f"{h:g}", f"{e:.2f}", f"{s:.2f}" if s is not None else "—", f"{m:.2f}", _g(paper.get(h), 4)]
+            for h, e, s, m in zip(r["heights"], r["E_mean"], r.get("E_mean_steady") or [None] * len(r["heights"]),
+                                  r["E_mean_smooth"])]
+    table = _table(["H (m)", "E_mean (J/m), hard box, whole run", f"t ≥ {r.get('steady_from_s', 0.5):g} s",
+                    "smooth window", "paper E (J)"], rows)
+    return (f"{table}\n\nSlope {r['slope_J_per_m']:.1f} J/m per m"
+            + (f" ({r['slope_steady_J_per_m']:.1f} over the steady part)" if r.get("slope_steady_J_per_m") else "")
+            + f"; the paper {d['paper']['slope_J_per_m']:g} J per m.  {r['batch_members']} members of "
+            f"{_g(r['n_particles'])} particles, {_g(r['n_steps'])} steps, one batched simulation ({r['batching']}) in "
+            f"{r['wall_time_s']:.0f} s of stepping, {r['neighbor_regrows']} regrow to {r['neighbor_capacity']} slots, "
+            f"peak RSS {r['peak_rss_mb'] / 1024:.2f} GB.\n\n{provenance(rel)}")
+
+
 def settings(name: str) -> str:
     return _load_make_settings().settings_table(name)
 
 
 RENDER = {"settings": settings, "validation": validation, "bench": bench, "error-vs-runtime": error_vs_runtime,
-          "stability": stability, "provenance": provenance}
+          "stability": stability, "provenance": provenance, "waterfall-heights": waterfall_heights}
 
 
 # ------------------------------------------------------------------------------------------------ mkdocs hooks
