@@ -14,6 +14,8 @@ theme:
     - navigation.top
     - content.code.copy
     - toc.follow
+extra_css:
+  - stylesheets/extra.css
 hooks:
   - docs/hooks.py
 plugins:

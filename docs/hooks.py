@@ -26,6 +26,9 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
+from markdown.extensions import Extension
+from markdown.preprocessors import Preprocessor
+from mkdocs.plugins import event_priority
 from mkdocs.structure.files import File
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,8 +71,8 @@ def provenance(rel: str) -> str:
         machine = data.get("cpu_model") or data.get("cpu") or data.get("machine")
         device = data.get("device")
         if machine is None and device:
-            machine = f"device `{device}`; the file records no CPU model or core count"
-    machine = machine or "the file records no machine"
+            machine = f"device `{device}`, CPU model and core count not recorded in the file"
+    machine = machine or "not recorded in the file"
     return f"*Source: `{rel}`, {when}; machine: {machine}.*"
 
 
@@ -86,7 +89,7 @@ def _g(x, digits=3) -> str:
     if isinstance(x, float):
         if x == 0 or not math.isfinite(x):
             return str(x)
-        if abs(x) >= 1e5 or abs(x) < 1e-3:
+        if abs(x) >= 1e4 or abs(x) < 1e-3:
             m, e = f"{x:.{digits - 1}e}".split("e")
             return f"{m}·10{str(int(e)).translate(_SUP)}"
         return f"{x:.{digits}g}"
@@ -170,8 +173,8 @@ def bench(which: str) -> str:
         g = d["gather_vs_scatter"]
         out.append(f"**Primitives** ({_g(g['n'])} rows × {g['k']} slots): gather {g['gather_ms']:.3g} ms, "
                    f"scatter-add {g['scatter_add_ms']:.3g} ms, `segment_sum` {g['segment_sum_ms']:.3g} ms.")
-    out.append(f"Whole bench: {d['wall_time_s']:.0f} s.  {provenance(rel)} "
-               f"Regenerate with `jaxsph bench{' --quick' if which == 'quick' else ''} --json`.")
+    command = "python studies/benchmarks.py" + (" --quick" if which == "quick" else "")
+    out.insert(0, f"{provenance(rel)} Regenerate with `{command}` ({d['wall_time_s']:.0f} s for the whole bench).")
     return "\n\n".join(out)
 
 
@@ -248,6 +251,38 @@ RENDER = {"settings": settings, "validation": validation, "bench": bench, "error
 
 
 # ------------------------------------------------------------------------------------------------ mkdocs hooks
+_ITEM = re.compile(r"^(\s*)[-*] \S")
+
+
+class _ListAfterText(Preprocessor):
+    """Docstrings start lists right after a line of text (``Two entry points:\\n- rollout ...``), which
+    Python-Markdown renders as one paragraph; insert the blank line it needs (outside fenced code)."""
+
+    def run(self, lines):
+        out, fenced = [], False
+        for line in lines:
+            if line.lstrip().startswith(("```", "~~~")):
+                fenced = not fenced
+            m = _ITEM.match(line)
+            if not fenced and m and out and out[-1].strip() and not _ITEM.match(out[-1]):
+                prev_indent = len(out[-1]) - len(out[-1].lstrip())
+                if prev_indent <= len(m.group(1)):
+                    out.append("")
+            out.append(line)
+        return out
+
+
+class _ListAfterTextExtension(Extension):
+    def extendMarkdown(self, md):
+        md.preprocessors.register(_ListAfterText(md), "jaxsph_list_after_text", 25)
+
+
+@event_priority(100)  # before mkdocstrings reads the extensions for its docstring renderer
+def on_config(config):
+    config.markdown_extensions.append(_ListAfterTextExtension())
+    return config
+
+
 def on_files(files, config):
     """Publish the result pictures of studies/results/ at results/<path> (no copies in docs/)."""
     for png in sorted(RESULTS.rglob("*.png")):

@@ -50,7 +50,7 @@ def test_generated_tables_hold_the_committed_numbers(site):
     rate = next(r for r in bench["sph_2d"] if r["n_particles"] == 10448)["particle_steps_per_s"]
     mantissa, exp = f"{rate:.2e}".split("e")
     assert f"{mantissa}·10" in perf and "studies/results/bench_full.json" in perf and "committed" in perf
-    assert "records no CPU model" in perf  # the bench JSON has no CPU model: the page says so
+    assert "CPU model and core count not recorded" in perf  # the bench JSON has no CPU model: the page says so
 
     val = _text((site / "scenes" / "dam_break" / "index.html").read_text())
     case = next(c for c in json.loads((ROOT / "studies/results/validate_all.json").read_text())["cases"]
