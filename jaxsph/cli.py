@@ -30,7 +30,9 @@ from jaxsph.io import animate_particles
 from jaxsph.io.atomic import to_jsonable
 from jaxsph.io.frames import read_frames
 from jaxsph.io.plots import plot_particles
+from jaxsph.io.restart import read_restart
 from jaxsph.run import RunDir, simulate
+from jaxsph.run.rundir import RESTART_FILE
 from jaxsph.scenes.common import frame_fields
 
 SPH_SCENES = ("hydrostatic", "dam_break", "poiseuille", "waterfall")
@@ -91,10 +93,15 @@ def _resume_args(args):
     """Scene and settings of the run in ``--resume DIR`` (its run.json and config.toml)."""
     d = Path(args.resume)
     meta_path, cfg_path = d / "run.json", d / "config.toml"
-    if not (meta_path.is_file() and cfg_path.is_file() and (d / "checkpoint.npz").is_file()):
-        raise ConfigError(f"--resume: {d} holds no resumable run (run.json, config.toml and checkpoint.npz needed)")
-    meta = json.loads(meta_path.read_text())
-    args.scene = meta["scene"]
+    if not (meta_path.is_file() and cfg_path.is_file() and (d / RESTART_FILE).is_file()):
+        raise ConfigError(f"--resume: {d} holds no resumable run (run.json, config.toml and {RESTART_FILE} needed)")
+    read_restart(d / RESTART_FILE)  # a truncated or foreign restart file is refused before anything runs
+    try:
+        meta = json.loads(meta_path.read_text())
+        scene = meta["scene"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise ConfigError(f"--resume: {meta_path} is not the run.json of a jaxsph run") from None
+    args.scene = scene
     args.frames = meta.get("frames", args.frames)
     args.out = str(d)
     args.config = str(cfg_path)

@@ -72,10 +72,18 @@ def params_from(cfg: SPHSettings, physics: Physics, v_ref: float, **kw):
     return p._replace(**kw)
 
 
+MAX_STEPS = 2**31 - 1  # the step counter of a run is an int32
+
+
 def n_steps_for(t_end: float, dt: float) -> int:
+    """Steps of ``dt`` (s) to reach ``t_end`` (s); ``ConfigError`` naming ``t_end`` when none or more than an
+    int32 counts (a spacing so fine that the time step is tiny ends here too)."""
     n = int(math.ceil(t_end / dt - 1e-9))
     if n < 1:
         raise ConfigError(f"t_end: {t_end} s gives no step with dt = {dt:.3g} s")
+    if n > MAX_STEPS:
+        raise ConfigError(f"t_end: {t_end:g} s needs {n:,} steps of dt = {dt:.3g} s, more than a run counts; allowed: "
+                          f"t_end <= {MAX_STEPS * dt:.3g} s (or a coarser dp)")
     return n
 
 

@@ -54,7 +54,7 @@ from jaxsph.integrate import choose_dt
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.params import SPHParams
 from jaxsph.scenes.geometry import check_particle_budget
-from jaxsph.scenes.common import Setup, SPHSettings, check_dtype, physics_from
+from jaxsph.scenes.common import Setup, SPHSettings, check_dtype, n_steps_for, physics_from
 from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
 
@@ -311,7 +311,7 @@ class Waterfall:
             nrm[~is_fluid] = normal
             nrm = jnp.asarray(nrm, self.dtype)
         self.consts = Consts(jnp.asarray(is_fluid), nrm)
-        self.n_steps = int(math.ceil(cfg.t_end / float(params_for(cfg, self.physics).dt) - 1e-9))
+        self.n_steps = n_steps_for(cfg.t_end, float(params_for(cfg, self.physics).dt))
 
     def make_outside(self, H=None):
         """Fluid inside a wall: more than one spacing past its surface, i.e. beyond the first wall layer.
