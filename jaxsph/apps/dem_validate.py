@@ -211,15 +211,16 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
     def run(s, nn):
         return rollout(model, p, s, c, nn, n_steps)[0::3]  # (state, nbrs)
 
-    for _ in range(4):  # an overflowed run dropped neighbours: its figure is invalid, so grow and run again
+    def attempt(nn):  # an overflowed run dropped neighbours: its figure is invalid, so grow and run again
         t0 = time.perf_counter()
-        f = jax.jit(run).lower(s0, nbrs).compile()
+        f = jax.jit(run).lower(s0, nn).compile()
         t_compile = time.perf_counter() - t0
-        timed(f, s0, nbrs)  # warm
-        (st, nbo), wall = timed(f, s0, nbrs)
-        if not bool(jnp.any(nbo.did_buffer_overflow)):
-            break
-        nbrs = nb.grow(fn, s0.pos, spec, nbrs, factor=1.5)
+        timed(f, s0, nn)  # warm
+        (st, nbo), wall = timed(f, s0, nn)
+        return (st, nbo, wall, t_compile), nbo.did_buffer_overflow
+
+    (st, nbo, wall, t_compile), nbrs, _ = nb.until_fits(attempt, nbrs, lambda nn: nb.grow(fn, s0.pos, spec, nn),
+                                                        max_regrows=3, n_steps=n_steps)
     return dict(case="dem_bench", n_particles=n_particles, dim=dim, friction=friction, contact_law=contact_law,
                 dtype=dtype, n_steps=n_steps, neighbours_per_particle=int(nbrs.idx.shape[1]),
                 overflow=bool(jnp.any(nbo.did_buffer_overflow)), wall_time_s=wall, compile_time_s=t_compile,

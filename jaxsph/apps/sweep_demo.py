@@ -24,8 +24,7 @@ from jax.experimental import multihost_utils
 
 from jaxsph import neighbors as nb
 from jaxsph.config import override
-from jaxsph.flags import Flag, SimulationError
-from jaxsph.run import rollout, simulate_fixed
+from jaxsph.run import batched_rollout, simulate_fixed
 from jaxsph.scenes import dam_break
 from jaxsph.scenes.dam_break import front_observer
 from jaxsph.sharding import agree_capacity, batch_mesh, from_process_local, gather, local_rows, mesh_for, n_devices, pad_count, unpad
@@ -87,18 +86,18 @@ def run_demo_multiprocess(c0_scale: Sequence[float], overrides: Optional[dict] =
     observe = front_observer(setup)
 
     def run(pp, ss, cc, nn):
-        return rollout(setup.model, pp, ss, cc, nn, setup.n_steps, observe)
+        return batched_rollout(setup.model, pp, ss, cc, nn, setup.n_steps, observe, consts_batched=True)
 
-    f = jax.jit(jax.vmap(run))
+    f = jax.jit(run)
     args = from_process_local((p, s, c), mesh, Bp)
-    for _ in range(max_regrows + 1):
-        nbrs = agree_capacity(fn, s.pos, spec, nbrs)
-        out = f(*args, from_process_local(nbrs, mesh, Bp))
-        if not bool(np.any(gather(out[3].did_buffer_overflow))):
-            break
-        nbrs = nb.grow_batch(fn, s.pos, spec, nbrs)
-    else:
-        raise SimulationError(int(Flag.NEIGHBOR_OVERFLOW), setup.n_steps, float("nan"), -1)
+
+    def attempt(nn):  # capacities agreed over the processes first: the compiled program must be the same in all
+        nn = agree_capacity(fn, s.pos, spec, nn)
+        out = f(*args, from_process_local(nn, mesh, Bp))
+        return out, gather(out[3].did_buffer_overflow)
+
+    out, _, _ = nb.until_fits(attempt, nbrs, lambda nn: nb.grow_batch(fn, s.pos, spec, nn), max_regrows=max_regrows,
+                              n_steps=setup.n_steps)
     state, obs, health = unpad(gather(out[:3]), n_pad)
     all_rows = np.asarray(gather_rows(rows)).reshape(jax.process_count(), -1)
     per_proc = [[int(r) for r in rr if r < B] for rr in all_rows]
