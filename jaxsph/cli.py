@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+from importlib.metadata import PackageNotFoundError, version
 import json
 import math
 import sys
@@ -236,8 +237,6 @@ def cmd_bench(args):
 
 def _version():
     """The installed distribution's version (``importlib.metadata``); "unknown" when jaxsph is not installed."""
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         return version("jaxsph")
     except PackageNotFoundError:

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.apps import validate as v
+from jaxsph.apps.dem_validate import validate_dem_impact
 from jaxsph.apps.dem_stability import stability_rows
 from jaxsph.config import ConfigError, override
 from jaxsph.flags import SimulationError
@@ -116,10 +117,6 @@ def error_vs_runtime(quick=False, overrides=None, out_dir=None, log=print):
 
 
 def _dem_rows(quick, log):
-    try:
-        from jaxsph.apps.dem_validate import validate_dem_impact
-    except ImportError:
-        return []
     rows = []
     for dtf in ([0.02, 0.01] if quick else [0.04, 0.02, 0.01, 0.005]):
         for dtype in (["float32"] if quick else ["float32", "float64"]):
@@ -245,10 +242,6 @@ def stability(quick=False, out_dir=None, log=print):
 
 
 def _waterfall_rows(quick, log):
-    try:
-        import jaxsph.scenes.waterfall  # noqa: F401
-    except ImportError:
-        return []
     sets = {"height": "0.9", "height_max": "1.0", "dp": "0.05" if quick else "0.025",
             "t_end": "0.3" if quick else "1.0"}
     try:
