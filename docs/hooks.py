@@ -36,6 +36,15 @@ RESULTS = ROOT / "studies" / "results"
 DIRECTIVE = re.compile(r"<!--\s*jaxsph:([\w-]+)\s*([^>]*?)\s*-->")
 
 
+
+def _slots(row):
+    """Neighbour slots per particle of a bench row (results written before the key spelling was unified carry
+    ``neighbour_capacity`` / ``neighbours_per_particle``)."""
+    for key in ("neighbor_capacity", "neighbors_per_particle", "neighbour_capacity", "neighbours_per_particle"):
+        if key in row:
+            return row[key]
+    return None
+
 def _load_make_settings():
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
@@ -141,19 +150,19 @@ def bench(which: str) -> str:
     out = []
     out.append("**SPH dam break, 2-D** (float32)\n\n" + _table(
         ["particles", "steps", "particle-steps/s", "ms/step", "neighbour slots", "compile (s)", "peak RSS (MB)"],
-        [[r["n_particles"], r["n_steps"], r["particle_steps_per_s"], f"{r['step_ms']:.3g}", r["neighbour_capacity"],
+        [[r["n_particles"], r["n_steps"], r["particle_steps_per_s"], f"{r['step_ms']:.3g}", _slots(r),
           f"{r['compile_time_s']:.2g}", f"{r['peak_rss_mb']:.0f}"] for r in d["sph_2d"]]))
     for key, title in (("dem_2d", "DEM, 2-D"), ("dem_3d", "DEM, 3-D")):
         if key in d:
             out.append(f"**{title}** (Hertz, float32)\n\n" + _table(
                 ["particles", "friction", "steps", "particle-steps/s", "neighbour slots", "compile (s)"],
                 [[r["n_particles"], _g(r["friction"]), r["n_steps"], r["particle_steps_per_s"],
-                  r["neighbours_per_particle"], f"{r['compile_time_s']:.2g}"] for r in d[key]]))
+                  _slots(r), f"{r['compile_time_s']:.2g}"] for r in d[key]]))
     if "sph_3d" in d:
         out.append("**SPH, 3-D** (a box of random velocities: the larger speed rebuilds the list often)\n\n" + _table(
             ["particles", "speed / c₀", "steps", "particle-steps/s", "ms/step", "neighbour slots", "peak RSS (MB)"],
             [[r["n_particles"], f"{r['speed_over_c0']:g}", r["n_steps"], r["particle_steps_per_s"],
-              f"{r['step_ms']:.3g}", r["neighbour_capacity"], f"{r['peak_rss_mb']:.0f}"] for r in d["sph_3d"]]))
+              f"{r['step_ms']:.3g}", _slots(r), f"{r['peak_rss_mb']:.0f}"] for r in d["sph_3d"]]))
     if "vmap" in d:
         out.append("**Batches of sound speeds, SPH dam break** (`vmap`: one jit of the vmapped run)\n\n" + _table(
             ["batch", "particles", "steps", "s per member", "compile (s)"],

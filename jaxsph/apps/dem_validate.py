@@ -222,7 +222,7 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
     (st, nbo, wall, t_compile), nbrs, _ = nb.until_fits(attempt, nbrs, lambda nn: nb.grow(fn, s0.pos, spec, nn),
                                                         max_regrows=3, n_steps=n_steps)
     return dict(case="dem_bench", n_particles=n_particles, dim=dim, friction=friction, contact_law=contact_law,
-                dtype=dtype, n_steps=n_steps, neighbours_per_particle=int(nbrs.idx.shape[1]),
+                dtype=dtype, n_steps=n_steps, neighbors_per_particle=int(nbrs.idx.shape[1]),
                 overflow=bool(jnp.any(nbo.did_buffer_overflow)), wall_time_s=wall, compile_time_s=t_compile,
                 particle_steps_per_s=n_particles * n_steps / wall, target=3e6,
                 passed=bool(n_particles * n_steps / wall >= 3e6))
