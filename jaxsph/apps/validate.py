@@ -18,7 +18,7 @@ from jaxsph.run import simulate
 from jaxsph.scenes import dam_break, hydrostatic, poiseuille
 
 # the measured reference data ship with the package (copied from the project's shared/reference, README there)
-REFERENCE = Path(os.environ.get("JAXSPH_REFERENCE", Path(__file__).resolve().parent / "data" / "reference"))
+REFERENCE = Path(os.environ.get("JAXSPH_REFERENCE", Path(__file__).resolve().parents[1] / "data" / "reference"))
 
 
 def reference_csv(name):
