@@ -2,10 +2,11 @@
 
 import math
 
+import jax
 import numpy as np
 import pytest
 
-from jaxsph.apps.calibrate import CalibrationConfig, calibrate_eos, fit_adam
+from jaxsph.apps.calibrate import EXPERIMENT_NAMES, EXPERIMENTS, CalibrationConfig, calibrate_eos, fit_adam
 from jaxsph.config import ConfigError, override
 
 
@@ -18,6 +19,14 @@ def test_config_overrides_and_validation():
         override(CalibrationConfig(), {"experiment": "buchner", "fit": "gamma"})
     with pytest.raises(ConfigError, match="experiment"):
         override(CalibrationConfig(), {"experiment": "nope"})
+    assert tuple(EXPERIMENTS) == EXPERIMENT_NAMES  # every allowed name has a design
+
+
+def test_float64_without_x64_is_refused_before_anything_runs():
+    """The library does not switch JAX to float64 itself: dtype=float64 with x64 off is a ConfigError naming
+    jaxsph.enable_x64()."""
+    with jax.enable_x64(False), pytest.raises(ConfigError, match=r"dtype=float64 needs jaxsph\.enable_x64\(\)"):
+        calibrate_eos({"iterations": 0, "dtype": "float64"}, progress=False)
 
 
 def _quadratic(target, bad_at=()):
@@ -69,6 +78,7 @@ def test_twin_short_run_json_and_descent():
     assert res["rel_error"]["c0"] < res["initial_rel_error"]["c0"]
 
 
+@jax.enable_x64(True)
 def test_forward_and_reverse_gradients_give_the_same_descent():
     runs = {m: calibrate_eos({"iterations": 2, "t_end": 0.01, "dtype": "float64", "init_c0": 21.0,
                               "init_alpha": 0.05, "gradient": m}, progress=False) for m in ("forward", "reverse")}
@@ -78,6 +88,7 @@ def test_forward_and_reverse_gradients_give_the_same_descent():
         assert runs["forward"]["recovered"][k] == pytest.approx(runs["reverse"]["recovered"][k], rel=1e-9)
 
 
+@jax.enable_x64(True)
 def test_an_overflowing_neighbour_list_is_grown_and_the_run_taken_again(monkeypatch):
     """A list sized too small (0.6 x what the probe runs needed) overflows: the calibration grows it, recompiles
     and repeats the run, so no iteration is skipped and the descent equals the one on a list that fits."""

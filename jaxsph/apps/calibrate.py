@@ -23,10 +23,20 @@ sets the fixed time step, so the run stays CFL-stable whatever c0 the optimiser 
 
 Neighbour list: differentiable runs cannot grow their list, so it is sized before the fit by plain runs
 (``simulate``, which grows on overflow) at the start and, in the twin, the true constants, with
-``NEIGHBOR_HEADROOM`` x their largest need.  The default twin's runs need 30 slots and get 36; twice the initial
-capacity, the previous sizing, gave 60, and the gradient took 0.25 against 0.16 s.  A run that still overflows
-grows the list by 1.25x, recompiles and is taken again (up to ``MAX_REGROWS`` times; then the step is skipped
-as above); the result records ``neighbor_capacity`` and ``neighbor_regrows``.
+``NEIGHBOR_HEADROOM`` x their largest need.  The default twin's runs need 30 slots and get 36 (twice the initial
+capacity would give 60, and the gradient takes 0.25 s on 60 slots against 0.16 s on 36).  A run that still
+overflows grows the list (``neighbors.until_fits``, x ``neighbors.GROWTH`` = 1.25), recompiles and is taken again,
+up to ``MAX_REGROWS`` regrows over the whole fit; then the step is skipped as above.  The result records
+``neighbor_capacity`` and ``neighbor_regrows``.
+
+Structure: ``EXPERIMENTS`` maps each name to a ``Design`` (the dam-break scene overrides, the start values
+``twin_start`` / ``measured_start``, the probe positions and the function that builds the ``Experiment``).
+``make_problem(cfg) -> (Problem, Experiment)`` composes them: ``shared_problem`` builds the set-up every
+experiment shares (scene, start values and bounds, neighbour list, observation run ``Problem.simulate_obs``,
+gradient ``Problem.value_and_grad(loss_of_obs)``), then ``twin_experiment`` / ``martin_moyce_experiment`` /
+``buchner_experiment`` make the observations, the loss ``loss_of_obs(obs, state)``, the reported ``misfit(obs)``
+and the plot series.  ``dtype = "float64"`` (the default) needs ``jaxsph.enable_x64()`` before any array is
+created; the library does not switch it.
 
 The front observable is not max(x) (not smooth) but ``observables.soft_front``: a log-sum-exp of the fluid x
 with temperature ``front_temperature`` (default dp); the hard max is recorded alongside for the reported
@@ -37,9 +47,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from types import SimpleNamespace
-from typing import Callable, Optional
+from dataclasses import dataclass, field
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -55,18 +64,19 @@ from jaxsph.flags import SimulationError
 from jaxsph.integrate import choose_dt
 from jaxsph.run import REMAT_POLICIES
 from jaxsph.scenes import dam_break
+from jaxsph.scenes.common import Setup
 
 CONSTANTS = ("c0", "rho0", "gamma", "alpha")
 NEIGHBOR_HEADROOM = 1.2  # x the neighbour slots the probe runs needed (gradients.allocate_neighbors)
 MAX_REGROWS = 4  # neighbour-list regrows (x neighbors.GROWTH each, one recompilation each) before an overflow skips a step
-EXPERIMENTS = ("twin", "martin_moyce", "buchner")
+EXPERIMENT_NAMES = ("twin", "martin_moyce", "buchner")  # the keys of EXPERIMENTS
 MM_A = 0.05715  # Martin & Moyce column width (m)
 BUCHNER_H = 0.6  # Buchner column height (m)
 
 
 @dataclass(frozen=True)
 class CalibrationConfig:
-    experiment: str = setting("twin", choices=EXPERIMENTS, doc="twin experiment or fit to measurements")
+    experiment: str = setting("twin", choices=EXPERIMENT_NAMES, doc="twin experiment or fit to measurements")
     fit: str = setting("c0,alpha", doc="comma-separated constants to fit, of: c0, rho0, gamma, alpha")
     true_c0: float = setting(15.0, "m/s", 0.0, None, "twin: true sound speed (10 sqrt(2gH) = 14.98)")
     init_c0: Optional[float] = setting(None, "m/s", 0.0, None,
@@ -187,18 +197,167 @@ def fit_adam(value_and_grad: Callable, x0: dict, iterations: int, learning_rate:
     return hist
 
 
-# ------------------------------------------------------------------------------------------------ experiments
+# ------------------------------------------------------------------------------------------- the shared set-up
 
-def _scene(cfg: CalibrationConfig, c_cap: float):
-    """(setup, DamBreakConfig) with dt fixed for sound speeds up to c_cap."""
-    if cfg.experiment == "buchner":
-        H = BUCHNER_H
-        base = dict(width=2 * H, height_ratio=0.5, tank_length=5.366 / 2, dp=cfg.dp or H / 8, t_end=cfg.t_end
-                    or 6.0 / math.sqrt(9.81 / H))
-    else:
-        base = dict(dp=cfg.dp or MM_A / 8,
-                    t_end=cfg.t_end or (0.04 if cfg.experiment == "twin" else 3.0 / math.sqrt(2 * 9.81 / MM_A)))
-    dcfg = override(dam_break.DamBreakConfig(), dict(base, dtype=cfg.dtype))
+class Start(NamedTuple):
+    """The constants an experiment starts from (dicts over ``CONSTANTS``)."""
+    true: Optional[dict]  # twin: the constants that made the observations; None for measurements
+    init: dict  # the fit's initial values
+    usual: Optional[dict]  # measurements: the usual choice the fit is compared with; None in the twin
+
+
+def twin_start(cfg: CalibrationConfig, H: float) -> Start:
+    """``true_*`` constants; the fit starts at ``init_*`` (auto: c0 1.5x, rho0 and gamma 1.45x, alpha 0.5x)."""
+    true = dict(c0=cfg.true_c0, rho0=cfg.true_rho0, gamma=cfg.true_gamma, alpha=cfg.true_alpha)
+    init = dict(c0=cfg.init_c0 or 1.5 * cfg.true_c0, rho0=cfg.init_rho0 or 1.45 * cfg.true_rho0,
+                gamma=cfg.init_gamma or 1.45 * cfg.true_gamma, alpha=cfg.init_alpha or 0.5 * cfg.true_alpha)
+    return Start(true, init, None)
+
+
+def measured_start(cfg: CalibrationConfig, H: float) -> Start:
+    """The usual constants for a column of height H (m): c0 = 10 sqrt(2 g H), rho0 = 1000 kg/m^3, gamma = 7,
+    alpha = 0.02 (the scene default); ``init_*`` override them as the fit's start."""
+    usual_c0 = 10 * math.sqrt(2 * 9.81 * H)
+    init = dict(c0=cfg.init_c0 or usual_c0, rho0=cfg.init_rho0 or 1000.0, gamma=cfg.init_gamma or 7.0,
+                alpha=cfg.init_alpha if cfg.init_alpha is not None else 0.02)
+    return Start(None, init, {"c0": usual_c0, "alpha": 0.02})
+
+
+class Neighbors:
+    """The neighbour list every differentiable run of a problem shares (host-side, mutable): a run that
+    overflows it grows it (``neighbors.grow``, x ``neighbors.GROWTH``) and is taken again, up to ``MAX_REGROWS``
+    regrows over the whole fit (``regrows`` lists the capacity after each)."""
+
+    def __init__(self, setup, nbrs):
+        self.fn = nb.make(setup.model.spec)
+        self.pos, self.spec = setup.state0.pos, setup.model.spec
+        self.nbrs = nbrs
+        self.regrows: list[int] = []
+
+    @property
+    def capacity(self) -> int:
+        return int(self.nbrs.max_occupancy)
+
+    def _regrown(self, nbrs):
+        self.nbrs = nbrs
+        self.regrows.append(self.capacity)
+
+    def run(self, attempt: Callable):
+        """(out, overflowed) of ``attempt(nbrs) -> (out, overflowed)`` on the list, grown while it overflows and
+        regrows are left; ``overflowed`` True means the regrows are spent and ``out`` is from an overflowed run."""
+        last = []
+
+        def tracked(nbrs):
+            last[:] = [attempt(nbrs)]
+            return last[0]
+        try:
+            out, _, _ = nb.until_fits(tracked, self.nbrs, lambda n: nb.grow(self.fn, self.pos, self.spec, n),
+                                      max_regrows=MAX_REGROWS - len(self.regrows), on_regrow=self._regrown)
+        except SimulationError:  # until_fits: still overflowing after the last regrow
+            return last[0][0], True
+        return out, False
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """The set-up every experiment shares: the dam-break scene (dt fixed for the largest c0 the fit may try),
+    the start values and bounds, the neighbour list (sized by plain runs), the observation run and the
+    gradient of an experiment's loss."""
+    cfg: CalibrationConfig
+    names: tuple  # the fitted constants
+    setup: Setup  # the dam break
+    dcfg: dam_break.DamBreakConfig
+    true: Optional[dict]  # twin: the true constants (all of CONSTANTS); None for measurements
+    start: dict  # all of CONSTANTS: the fitted ones at their initial value, the others fixed
+    usual: Optional[dict]  # measurements: the usual constants the fit is compared with
+    lower: dict  # bounds of the fitted constants
+    upper: dict
+    probes: list  # pressure probe positions (m, from the tank's inner corner)
+    mode: str  # gradient mode: "forward" or "reverse"
+    neighbors: Neighbors
+    observe: Callable  # observe(state, params, consts) -> {"front", "front_max", "pressure"} (m, m, Pa)
+    t: np.ndarray  # time after each step (s)
+    p_scale: float  # rho g H at the nominal rho0 = 1000 kg/m^3 (Pa)
+    _observed: dict = field(default_factory=dict)  # neighbour capacity -> the jitted observation run
+    _compiled: dict = field(default_factory=dict)  # neighbour capacity -> the jitted gradient (the latest only)
+
+    @property
+    def n_steps(self) -> int:
+        return self.setup.n_steps
+
+    @property
+    def dt(self) -> float:
+        return float(self.setup.params.dt)
+
+    @property
+    def dp(self) -> float:
+        return self.dcfg.dp
+
+    @property
+    def a(self) -> float:
+        return self.setup.meta["a"]
+
+    @property
+    def H(self) -> float:
+        return self.setup.meta["H"]
+
+    @property
+    def fdtype(self):
+        return self.setup.state0.pos.dtype
+
+    def params_of(self, x: dict) -> dict:
+        """All of CONSTANTS: ``x`` over the start values."""
+        return {**self.start, **x}
+
+    def simulate_obs(self, vals: dict):
+        """(observations: host arrays over steps, health, overflowed) of a run at the constants ``vals``."""
+        th = {k: jnp.asarray(v, self.fdtype) for k, v in vals.items()}
+
+        def attempt(nbrs):
+            key = int(nbrs.max_occupancy)
+            if key not in self._observed:
+                self._observed[key] = jax.jit(G.make_loss(
+                    self.setup, self.n_steps, lambda o, s: jnp.zeros(()), self.observe, nbrs=nbrs,
+                    initial_state=dam_break.column_state_fn(self.setup), remat="none", with_aux=True))
+            _, (obs, health, ovf) = self._observed[key](th)
+            return (obs, health), ovf
+        (obs, health), ovf = self.neighbors.run(attempt)
+        return jax.device_get(obs), health, ovf
+
+    def value_and_grad(self, loss_of_obs: Callable) -> Callable:
+        """``value_and_grad(x) -> (loss, gradient, ok)`` over the fitted constants ``x`` for the loss
+        ``loss_of_obs(observations, final state)``; a run that overflows the list grows it and is taken again."""
+        fixed = {k: jnp.asarray(v, self.fdtype) for k, v in self.start.items() if k not in self.names}
+
+        def gradient_fn(nbrs):
+            key = int(nbrs.max_occupancy)
+            if key not in self._compiled:
+                loss = G.make_loss(self.setup, self.n_steps, loss_of_obs, self.observe, nbrs=nbrs,
+                                   initial_state=dam_break.column_state_fn(self.setup),
+                                   remat="none" if self.mode == "forward" else self.cfg.remat,
+                                   truncate=self.cfg.truncate, with_aux=True)
+                self._compiled.clear()
+                self._compiled[key] = jax.jit(G.value_and_grad(lambda th: loss({**fixed, **th}), mode=self.mode,
+                                                               has_aux=True))
+            return self._compiled[key]
+
+        def value_and_grad(x):
+            th = {k: jnp.asarray(v, self.fdtype) for k, v in self.params_of(x).items() if k in self.names}
+
+            def attempt(nbrs):
+                (val, (_, health, ovf)), g = gradient_fn(nbrs)(th)
+                return (val, health, g), ovf
+            (val, health, g), ovf = self.neighbors.run(attempt)
+            ok = int(health.step) < 0 and not ovf
+            return float(val), {k: float(g[k]) for k in x}, ok
+        return value_and_grad
+
+
+def _scene(cfg: CalibrationConfig, scene: dict, c_cap: float):
+    """(setup, DamBreakConfig): ``scene`` (DamBreakConfig overrides) with cfg's dp and t_end where set and dt
+    fixed for sound speeds up to c_cap (m/s)."""
+    base = dict(scene, dp=cfg.dp or scene["dp"], t_end=cfg.t_end or scene["t_end"], dtype=cfg.dtype)
+    dcfg = override(dam_break.DamBreakConfig(), base)
     H = dcfg.width * dcfg.height_ratio
     h = dcfg.h_factor * dcfg.dp
     dt = choose_dt(h, c_cap, math.sqrt(2 * dcfg.g * H), dcfg.g, None, 0.38)
@@ -206,223 +365,235 @@ def _scene(cfg: CalibrationConfig, c_cap: float):
     return dam_break.build(dcfg), dcfg
 
 
-def _start_values(cfg: CalibrationConfig, H: float):
-    usual_c0 = 10 * math.sqrt(2 * 9.81 * H)
-    if cfg.experiment == "twin":
-        true = dict(c0=cfg.true_c0, rho0=cfg.true_rho0, gamma=cfg.true_gamma, alpha=cfg.true_alpha)
-        init = dict(c0=cfg.init_c0 or 1.5 * cfg.true_c0, rho0=cfg.init_rho0 or 1.45 * cfg.true_rho0,
-                    gamma=cfg.init_gamma or 1.45 * cfg.true_gamma, alpha=cfg.init_alpha or 0.5 * cfg.true_alpha)
-    else:
-        true = None
-        init = dict(c0=cfg.init_c0 or usual_c0, rho0=cfg.init_rho0 or 1000.0, gamma=cfg.init_gamma or 7.0,
-                    alpha=cfg.init_alpha if cfg.init_alpha is not None else 0.02)
-    return true, init, usual_c0
-
-
-def make_problem(cfg: CalibrationConfig):
-    """Everything one experiment needs: scene, observations, loss and its gradient (a SimpleNamespace)."""
-    if cfg.dtype == "float64" and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
+def shared_problem(cfg: CalibrationConfig, design: Design) -> Problem:
+    """The ``Problem`` of ``design``: start values and bounds, the scene, the neighbour list sized by plain runs
+    at the start and (twin) the true constants, and the observation probes."""
     names = cfg.fit_names()
-    H_guess = BUCHNER_H if cfg.experiment == "buchner" else 2 * MM_A
-    true, init, usual_c0 = _start_values(cfg, H_guess)
-    base_vals = dict(true or init)
-    for k in names:  # not fitted: the true (twin) or usual value
-        base_vals.setdefault(k, init[k])
-    # fixed constants: true values in the twin (only the fitted ones start off), init values otherwise
-    start = {k: (init[k] if k in names else base_vals[k]) for k in CONSTANTS}
+    scene_cfg = override(dam_break.DamBreakConfig(), design.scene)
+    st = design.start(cfg, scene_cfg.width * scene_cfg.height_ratio)
+    # not fitted: the true (twin) or usual value; fitted: the initial value
+    start = {k: (st.init[k] if k in names or st.true is None else st.true[k]) for k in CONSTANTS}
     lower = {k: cfg.bound_lo * start[k] for k in names}
     upper = {k: cfg.bound_hi * start[k] for k in names}
-    c_cap = max(upper.get("c0", start["c0"]), start["c0"], (true or {}).get("c0", 0.0))
-    setup, dcfg = _scene(cfg, c_cap)
+    c_cap = max(upper.get("c0", start["c0"]), start["c0"], (st.true or {}).get("c0", 0.0))
+    setup, dcfg = _scene(cfg, design.scene, c_cap)
     meta = setup.meta
-    a, H, L = meta["a"], meta["H"], meta["L"]
-    dp = dcfg.dp
-    n_steps = setup.n_steps
-    dt = float(setup.params.dt)
-    # sized by plain runs at the start and the true constants (a differentiable run cannot grow its list); a
-    # gradient that overflows it grows the list and is taken again (value_and_grad below)
-    probe_vals = {"start": start, **({"true": {**start, **true}} if true else {})}
+    # a differentiable run cannot grow its list: sized by plain runs (simulate grows on overflow)
+    probe_vals = {"start": start, **({"true": {**start, **st.true}} if st.true else {})}
     lists = []
     for which, vals in probe_vals.items():
         try:
             p = G.with_theta(setup.params, vals)  # the start of make_loss: hydrostatic at these constants
             lists.append(G.allocate_neighbors(setup, NEIGHBOR_HEADROOM, state0=dam_break.column_state(setup, p),
-                                              probe_steps=n_steps, probe_params=[p]))
+                                              probe_steps=setup.n_steps, probe_params=[p]))
         except SimulationError as e:
             raise RuntimeError(f"calibrate: the plain run at the {which} constants, which sizes the neighbour "
                                f"list, failed: {e}") from None
-    nbrs_now = [max(lists, key=lambda n: n.max_occupancy)]
-    nbr_fn = nb.make(setup.model.spec)
-    start_state = dam_break.column_state_fn(setup)
+    neighbors = Neighbors(setup, max(lists, key=lambda n: n.max_occupancy))
+
+    dp, H = dcfg.dp, meta["H"]
+    probes = design.probes(meta["a"], H, meta["L"], dp)
     front = ob.soft_front(setup, cfg.front_temperature)
+    probe = ob.pressure_probe(setup, probes)
     x0 = float(meta["origin"][0])
     fluid = setup.consts.is_fluid
-
-    if cfg.experiment == "buchner":
-        probes = [[L, 0.2 * H]]
-    else:
-        probes = [[0.5 * dp, 0.2 * H], [0.5 * a, 0.5 * dp]]
-    probe = ob.pressure_probe(setup, probes)
 
     def observe(state, p, consts):
         hard = jnp.max(jnp.where(fluid, state.pos[:, 0], -jnp.inf)) - x0 + 0.5 * dp
         return {"front": front(state), "front_max": hard, "pressure": probe(state, p)}
 
-    t = dt * np.arange(1, n_steps + 1)
-    fdtype = setup.state0.pos.dtype
-    p_scale = 1000.0 * dcfg.g * H  # fixed scale (nominal rho0) for the pressure misfit
+    return Problem(cfg=cfg, names=names, setup=setup, dcfg=dcfg, true=st.true,
+                   start=start, usual=st.usual, lower=lower, upper=upper, probes=probes,
+                   mode=G.gradient_mode(cfg.gradient, len(names), int(setup.state0.pos.shape[0])),
+                   neighbors=neighbors, observe=observe, t=float(setup.params.dt) * np.arange(1, setup.n_steps + 1),
+                   p_scale=1000.0 * dcfg.g * H)
 
-    def params_of(x):
-        vals = dict(start)
-        vals.update(x)
-        return vals
 
-    regrows = []  # neighbour capacities after each regrow
+# ------------------------------------------------------------------------------------------------ experiments
 
-    def grow_list():
-        """True when the list was grown (x neighbors.GROWTH), False when MAX_REGROWS is spent."""
-        if len(regrows) >= MAX_REGROWS:
-            return False
-        nbrs_now[0] = nb.grow(nbr_fn, setup.state0.pos, setup.model.spec, nbrs_now[0])
-        regrows.append(int(nbrs_now[0].max_occupancy))
-        return True
+@dataclass(frozen=True, eq=False)
+class Experiment:
+    """One experiment's observations and loss on its ``Problem``."""
+    loss_of_obs: Callable  # (observations over steps, final state) -> scalar misfit (traced; the fit's loss)
+    misfit: Callable  # observations (host arrays) -> dict of reported errors
+    obs_t: np.ndarray  # observation times (twin: s; measurements: the dimensionless T of the data)
+    obs_ref: dict  # label -> the observed series at obs_t
+    series: Callable  # (initial, fitted, usual or None observations) -> dict of series for plots
 
-    observed = {}  # neighbour capacity -> the jitted observation run on that list (compiled once)
 
-    def simulate_obs(vals):
-        th = {k: jnp.asarray(v, fdtype) for k, v in vals.items()}
-        while True:
-            key = int(nbrs_now[0].max_occupancy)
-            if key not in observed:
-                observed[key] = jax.jit(G.make_loss(setup, n_steps, lambda o, s: jnp.zeros(()), observe,
-                                                    nbrs=nbrs_now[0], initial_state=start_state, remat="none",
-                                                    with_aux=True))
-            _, (obs, health, ovf) = observed[key](th)
-            if not bool(ovf) or not grow_list():
-                return jax.device_get(obs), health, bool(ovf)
+@dataclass(frozen=True, eq=False)
+class Design:
+    """What an experiment fixes before anything runs, and how it makes its observations and loss."""
+    scene: dict  # DamBreakConfig overrides: the geometry and the auto dp (m) and t_end (s)
+    start: Callable  # (cfg, nominal column height width x height_ratio in m) -> Start
+    probes: Callable  # (a, H, L, dp in m) -> pressure probe positions (m, from the tank's inner corner)
+    build: Callable  # (cfg, Problem) -> Experiment
 
-    # ------------------------------------------------------------------ observations and the loss of each case
-    if cfg.experiment == "twin":
-        sel = np.arange(cfg.obs_every - 1, n_steps, cfg.obs_every)
-        obs_true, health, ovf = simulate_obs(true)
-        if int(health.step) >= 0 or ovf:
-            raise RuntimeError("twin: the run with the true constants failed (flag or neighbour overflow)")
-        rng = np.random.default_rng(cfg.seed)
-        data_front = np.asarray(obs_true["front"])[sel] / a
-        data_p = np.asarray(obs_true["pressure"])[sel] / p_scale
-        if cfg.noise > 0:
-            data_front = data_front + cfg.noise * rng.standard_normal(data_front.shape) * np.std(data_front)
-            data_p = data_p + cfg.noise * rng.standard_normal(data_p.shape) * np.std(data_p, axis=0)
-        df, dpj = jnp.asarray(data_front, fdtype), jnp.asarray(data_p, fdtype)
-        sf = float(np.std(data_front)) or 1.0
-        sp = jnp.asarray(np.std(data_p, axis=0) + 1e-12, fdtype)
 
-        count = jnp.arange(1, len(sel) + 1, dtype=fdtype)[:, None]
-        cum_data = jnp.cumsum(dpj, 0) / count
+def twin_experiment(cfg: CalibrationConfig, P: Problem) -> Experiment:
+    """Observations by the model at the true constants, every ``obs_every`` steps: the front Z = z/a and the
+    probe pressures P = p / p_scale, with Gaussian ``noise`` x each series' std.  Loss: the mean square of the
+    front error / std(Z) plus that of the running-mean pressure error / std(P) per probe."""
+    sel = np.arange(cfg.obs_every - 1, P.n_steps, cfg.obs_every)
+    obs_true, health, ovf = P.simulate_obs(P.true)
+    if int(health.step) >= 0 or ovf:
+        raise RuntimeError("twin: the run with the true constants failed (flag or neighbour overflow)")
+    a, p_scale, fdtype = P.a, P.p_scale, P.fdtype
+    rng = np.random.default_rng(cfg.seed)
+    data_front = np.asarray(obs_true["front"])[sel] / a
+    data_p = np.asarray(obs_true["pressure"])[sel] / p_scale
+    if cfg.noise > 0:
+        data_front = data_front + cfg.noise * rng.standard_normal(data_front.shape) * np.std(data_front)
+        data_p = data_p + cfg.noise * rng.standard_normal(data_p.shape) * np.std(data_p, axis=0)
+    df, dpj = jnp.asarray(data_front, fdtype), jnp.asarray(data_p, fdtype)
+    sf = float(np.std(data_front)) or 1.0
+    sp = jnp.asarray(np.std(data_p, axis=0) + 1e-12, fdtype)
+    count = jnp.arange(1, len(sel) + 1, dtype=fdtype)[:, None]
+    cum_data = jnp.cumsum(dpj, 0) / count
 
-        def loss_of_obs(o, s):
-            # pressure compared through its running mean (1/t) int_0^t P: the raw acoustic signal's phase makes
-            # the misfit multi-modal in c0; the running mean is monotone in the wave arrival times
-            ef = (o["front"][sel] / a - df) / sf
-            ep = (jnp.cumsum(o["pressure"][sel] / p_scale, 0) / count - cum_data) / sp
-            return jnp.mean(ef * ef) + jnp.mean(ep * ep)
+    def loss_of_obs(o, s):
+        # pressure compared through its running mean (1/t) int_0^t P: the raw acoustic signal's phase makes
+        # the misfit multi-modal in c0; the running mean is monotone in the wave arrival times
+        ef = (o["front"][sel] / a - df) / sf
+        ep = (jnp.cumsum(o["pressure"][sel] / p_scale, 0) / count - cum_data) / sp
+        return jnp.mean(ef * ef) + jnp.mean(ep * ep)
 
-        def misfit(obs):  # reported error: relative RMS of front and pressure
-            f = np.asarray(obs["front"])[sel] / a
-            pr = np.asarray(obs["pressure"])[sel] / p_scale
-            return dict(front_rel_rms=float(np.sqrt(np.mean((f - data_front) ** 2)) / float(np.mean(data_front))),
-                        pressure_rel_rms=float(np.sqrt(np.mean((pr - data_p) ** 2)) / float(np.std(data_p))))
-        obs_t, obs_ref = t[sel], {"front Z": data_front, "pressure P": data_p}
-    elif cfg.experiment == "martin_moyce":
-        ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
-        Tsim = t * math.sqrt(2 * dcfg.g / a)
-        m = (ref["T"] > 0) & (ref["T"] <= Tsim[-1])
-        Tr, Zr = ref["T"][m], ref["Z"][m]
-        Tsim_j, Tr_j, Zr_j = (jnp.asarray(v, fdtype) for v in (Tsim, Tr, Zr))
+    def misfit(obs):  # reported error: relative RMS of front and pressure
+        f = np.asarray(obs["front"])[sel] / a
+        pr = np.asarray(obs["pressure"])[sel] / p_scale
+        return dict(front_rel_rms=float(np.sqrt(np.mean((f - data_front) ** 2)) / float(np.mean(data_front))),
+                    pressure_rel_rms=float(np.sqrt(np.mean((pr - data_p) ** 2)) / float(np.std(data_p))))
 
-        def loss_of_obs(o, s):
-            z = jnp.interp(Tr_j, Tsim_j, o["front"] / a)
-            e = (z - Zr_j) / Zr_j
-            return jnp.mean(e * e)
+    def series(initial, fitted, usual):
+        out = {"t": P.t[sel].tolist(), "observed_front_Z": data_front.tolist(),
+               "initial_front_Z": (np.asarray(initial["front"])[sel] / a).tolist(),
+               "fitted_front_Z": (np.asarray(fitted["front"])[sel] / a).tolist()}
+        for j in range(data_p.shape[1]):
+            out[f"observed_P{j}"] = data_p[:, j].tolist()
+            out[f"initial_P{j}"] = (np.asarray(initial["pressure"])[sel, j] / p_scale).tolist()
+            out[f"fitted_P{j}"] = (np.asarray(fitted["pressure"])[sel, j] / p_scale).tolist()
+        return out
+    return Experiment(loss_of_obs, misfit, P.t[sel], {"front Z": data_front, "pressure P": data_p}, series)
 
-        def misfit(obs):
-            out = {}
-            for key in ("front", "front_max"):
-                z = np.interp(Tr, Tsim, np.asarray(obs[key]) / a)
-                out[f"{key}_rel_rms"] = float(np.sqrt(np.mean(((z - Zr) / Zr) ** 2)))
-            return out
-        obs_t, obs_ref = Tr, {"Martin & Moyce Z": Zr}
-    else:
-        ref = reference_csv("buchner_2002_2d_dambreak_pressure.csv")
-        order = np.argsort(ref["T"])
-        Tref, Pref = ref["T"][order], ref["P"][order]
-        Tsim = t * math.sqrt(dcfg.g / H)
-        m = Tref <= Tsim[-1]
-        Tr, Pr = Tref[m], Pref[m]
-        nwin = max(1, int(round(cfg.smooth_T / (Tsim[1] - Tsim[0]))))
-        kernel = jnp.ones(nwin, fdtype) / nwin
-        Tsim_j, Tr_j, Pr_j = (jnp.asarray(v, fdtype) for v in (Tsim, Tr, Pr))
 
-        def p_of(o):
-            return jnp.convolve(o["pressure"][:, 0] / (1000.0 * dcfg.g * H), kernel, mode="same")
+def _every(P: Problem) -> int:
+    """Stride that leaves about 300 points of a simulated series for plots."""
+    return max(1, P.n_steps // 300)
 
-        def loss_of_obs(o, s):
-            e = jnp.interp(Tr_j, Tsim_j, p_of(o)) - Pr_j
-            return jnp.mean(e * e)
 
-        def misfit(obs):
-            pr = np.interp(Tr, Tsim, np.asarray(p_of({"pressure": jnp.asarray(obs["pressure"])})))
-            return dict(pressure_rms=float(np.sqrt(np.mean((pr - Pr) ** 2))),
-                        pressure_rel_rms=float(np.sqrt(np.mean((pr - Pr) ** 2)) / np.sqrt(np.mean(Pr ** 2))))
-        obs_t, obs_ref = Tr, {"Buchner P": Pr}
+def martin_moyce_experiment(cfg: CalibrationConfig, P: Problem) -> Experiment:
+    """Martin & Moyce (1952) Table 2 surge front Z(T), Z = z/a, T = t sqrt(2g/a), 0 < T <= T_end.  Loss: the
+    mean square relative error of the simulated soft front interpolated to the measured T."""
+    a = P.a
+    ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
+    Tsim = P.t * math.sqrt(2 * P.dcfg.g / a)
+    m = (ref["T"] > 0) & (ref["T"] <= Tsim[-1])
+    Tr, Zr = ref["T"][m], ref["Z"][m]
+    Tsim_j, Tr_j, Zr_j = (jnp.asarray(v, P.fdtype) for v in (Tsim, Tr, Zr))
 
-    mode = G.gradient_mode(cfg.gradient, len(names), int(setup.state0.pos.shape[0]))
-    fixed = {k: jnp.asarray(v, fdtype) for k, v in start.items() if k not in names}
+    def loss_of_obs(o, s):
+        z = jnp.interp(Tr_j, Tsim_j, o["front"] / a)
+        e = (z - Zr_j) / Zr_j
+        return jnp.mean(e * e)
 
-    compiled = {}  # neighbour capacity -> the jitted gradient on that list
+    def misfit(obs):
+        out = {}
+        for key in ("front", "front_max"):
+            z = np.interp(Tr, Tsim, np.asarray(obs[key]) / a)
+            out[f"{key}_rel_rms"] = float(np.sqrt(np.mean(((z - Zr) / Zr) ** 2)))
+        return out
 
-    def gradient_fn():
-        key = int(nbrs_now[0].max_occupancy)
-        if key not in compiled:
-            loss = G.make_loss(setup, n_steps, loss_of_obs, observe, nbrs=nbrs_now[0], initial_state=start_state,
-                               remat="none" if mode == "forward" else cfg.remat, truncate=cfg.truncate,
-                               with_aux=True)
-            compiled.clear()
-            compiled[key] = jax.jit(G.value_and_grad(lambda th: loss({**fixed, **th}), mode=mode, has_aux=True))
-        return compiled[key]
+    def series(initial, fitted, usual):
+        k = _every(P)
+        return {"T_ref": Tr.tolist(), "Z_ref": Zr.tolist(), "T": Tsim[::k].tolist(),
+                "initial_Z": (np.asarray(initial["front"]) / a)[::k].tolist(),
+                "fitted_Z": (np.asarray(fitted["front"]) / a)[::k].tolist(),
+                "usual_Z": (np.asarray(usual["front"]) / a)[::k].tolist()}
+    return Experiment(loss_of_obs, misfit, Tr, {"Martin & Moyce Z": Zr}, series)
 
-    def value_and_grad(x):
-        """(loss, gradient, ok); a run that overflows the neighbour list grows it and is taken again."""
-        th = {k: jnp.asarray(v, fdtype) for k, v in params_of(x).items() if k in names}
-        while True:
-            (val, (_, health, ovf)), g = gradient_fn()(th)
-            if not bool(ovf) or not grow_list():
-                break
-        ok = int(health.step) < 0 and not bool(ovf)
-        return float(val), {k: float(g[k]) for k in x}, ok
-    return SimpleNamespace(**{k: v for k, v in locals().items() if k not in ("SimpleNamespace",)})
+
+def buchner_experiment(cfg: CalibrationConfig, P: Problem) -> Experiment:
+    """Buchner (2002) far-wall pressure P(T) at 0.2 H, P = p/(rho g H), T = t sqrt(g/H), T <= T_end; the
+    simulated P is averaged over a moving window of ``smooth_T``.  Loss: the mean square error of P
+    interpolated to the measured T."""
+    ref = reference_csv("buchner_2002_2d_dambreak_pressure.csv")
+    order = np.argsort(ref["T"])
+    Tref, Pref = ref["T"][order], ref["P"][order]
+    Tsim = P.t * math.sqrt(P.dcfg.g / P.H)
+    m = Tref <= Tsim[-1]
+    Tr, Pr = Tref[m], Pref[m]
+    nwin = max(1, int(round(cfg.smooth_T / (Tsim[1] - Tsim[0]))))
+    kernel = jnp.ones(nwin, P.fdtype) / nwin
+    Tsim_j, Tr_j, Pr_j = (jnp.asarray(v, P.fdtype) for v in (Tsim, Tr, Pr))
+
+    def p_of(o):
+        return jnp.convolve(o["pressure"][:, 0] / P.p_scale, kernel, mode="same")
+
+    def loss_of_obs(o, s):
+        e = jnp.interp(Tr_j, Tsim_j, p_of(o)) - Pr_j
+        return jnp.mean(e * e)
+
+    def host_p(obs):
+        return np.asarray(p_of({"pressure": jnp.asarray(obs["pressure"])}))
+
+    def misfit(obs):
+        pr = np.interp(Tr, Tsim, host_p(obs))
+        return dict(pressure_rms=float(np.sqrt(np.mean((pr - Pr) ** 2))),
+                    pressure_rel_rms=float(np.sqrt(np.mean((pr - Pr) ** 2)) / np.sqrt(np.mean(Pr ** 2))))
+
+    def series(initial, fitted, usual):
+        k = _every(P)
+        return {"T_ref": Tr.tolist(), "P_ref": Pr.tolist(), "T": Tsim[::k].tolist(),
+                "initial_P": host_p(initial)[::k].tolist(), "fitted_P": host_p(fitted)[::k].tolist(),
+                "usual_P": host_p(usual)[::k].tolist()}
+    return Experiment(loss_of_obs, misfit, Tr, {"Buchner P": Pr}, series)
+
+
+_MM_COLUMN = dict(width=MM_A, height_ratio=2.0, dp=MM_A / 8)  # Martin & Moyce n^2 = 2 column, tank 6 a
+
+
+def _column_probes(a, H, L, dp):  # back wall at 0.2 H and floor at a / 2
+    return [[0.5 * dp, 0.2 * H], [0.5 * a, 0.5 * dp]]
+
+
+def _far_wall_probe(a, H, L, dp):  # Buchner's sensor: the far wall at 0.2 H
+    return [[L, 0.2 * H]]
+
+
+EXPERIMENTS = {
+    "twin": Design(dict(_MM_COLUMN, t_end=0.04), twin_start, _column_probes, twin_experiment),
+    "martin_moyce": Design(dict(_MM_COLUMN, t_end=3.0 / math.sqrt(2 * 9.81 / MM_A)), measured_start,
+                           _column_probes, martin_moyce_experiment),
+    "buchner": Design(dict(width=2 * BUCHNER_H, height_ratio=0.5, tank_length=5.366 / 2, dp=BUCHNER_H / 8,
+                           t_end=6.0 / math.sqrt(9.81 / BUCHNER_H)), measured_start,
+                      _far_wall_probe, buchner_experiment),
+}
+
+
+def make_problem(cfg: CalibrationConfig) -> tuple[Problem, Experiment]:
+    """The shared set-up of ``cfg.experiment`` (``EXPERIMENTS[cfg.experiment]``) and that experiment's
+    observations and loss.  ``dtype = "float64"`` needs JAX in float64 already (``jaxsph.enable_x64()``, or
+    the CLI, which switches it on for that setting): a ``ConfigError`` otherwise."""
+    if cfg.dtype == "float64" and not jax.config.jax_enable_x64:
+        raise ConfigError("dtype=float64 needs jaxsph.enable_x64() before any array is created")
+    design = EXPERIMENTS[cfg.experiment]
+    problem = shared_problem(cfg, design)
+    return problem, design.build(cfg, problem)
 
 
 def calibrate(cfg: CalibrationConfig, progress: bool = True) -> dict:
     """Run one calibration experiment (see the module doc); returns the result dict."""
-    P = make_problem(cfg)
-    (names, start, true, setup, n_steps, dt, lower, upper, value_and_grad, params_of, simulate_obs, meta, misfit,
-     probes, dp, usual_c0, sel, obs_t, obs_ref, a, p_scale, Tsim, p_of) = (
-        getattr(P, k, None) for k in ("names", "start", "true", "setup", "n_steps", "dt", "lower", "upper",
-                                      "value_and_grad", "params_of", "simulate_obs", "meta", "misfit", "probes",
-                                      "dp", "usual_c0", "sel", "obs_t", "obs_ref", "a", "p_scale", "Tsim",
-                                      "p_of"))
+    P, E = make_problem(cfg)
+    names, start, true = P.names, P.start, P.true
     t0 = time.perf_counter()
     if progress:
-        print(f"calibrate {cfg.experiment}: fit {', '.join(names)}; {int(setup.state0.pos.shape[0])} particles, "
-              f"{n_steps} steps of dt = {dt:.3g} s, gradient {P.mode}, "
-              f"remat {cfg.remat}", flush=True)
-    hist = fit_adam(value_and_grad, {k: start[k] for k in names}, cfg.iterations, cfg.learning_rate,
-                    cfg.lr_final, cfg.clip, lower, upper, cfg.max_bad_steps, progress)
-    recovered = params_of(hist["best"])
-    fitted_obs, _, _ = simulate_obs(recovered)
-    init_obs, _, _ = simulate_obs(params_of({k: start[k] for k in names}))
+        print(f"calibrate {cfg.experiment}: fit {', '.join(names)}; {int(P.setup.state0.pos.shape[0])} particles, "
+              f"{P.n_steps} steps of dt = {P.dt:.3g} s, gradient {P.mode}, remat {cfg.remat}", flush=True)
+    hist = fit_adam(P.value_and_grad(E.loss_of_obs), {k: start[k] for k in names}, cfg.iterations,
+                    cfg.learning_rate, cfg.lr_final, cfg.clip, P.lower, P.upper, cfg.max_bad_steps, progress)
+    recovered = P.params_of(hist["best"])
+    fitted_obs, _, _ = P.simulate_obs(recovered)
+    init_obs, _, _ = P.simulate_obs(P.params_of({k: start[k] for k in names}))
 
     out = dict(experiment=cfg.experiment, fit=list(names), config=to_dict(cfg),
                gradient=P.mode,
@@ -432,48 +603,23 @@ def calibrate(cfg: CalibrationConfig, progress: bool = True) -> dict:
                iterations=hist["iterations"], loss_history=hist["loss"], param_history=hist["params"],
                grad_norm_history=hist["grad_norm"], skipped=hist["skipped"], messages=hist["messages"],
                stopped=hist["stopped"], best_loss=hist["best_loss"],
-               n_particles=int(setup.state0.pos.shape[0]), n_fluid=int(meta["n_fluid"]), n_steps=n_steps, dt=dt,
-               dp=dp, dtype=cfg.dtype,
-               front_observable=f"soft max: T logsumexp(x_fluid / T), T = {cfg.front_temperature or dp:.4g} m",
-               pressure_probes_m=probes)
+               n_particles=int(P.setup.state0.pos.shape[0]), n_fluid=int(P.setup.meta["n_fluid"]),
+               n_steps=P.n_steps, dt=P.dt, dp=P.dp, dtype=cfg.dtype,
+               front_observable=f"soft max: T logsumexp(x_fluid / T), T = {cfg.front_temperature or P.dp:.4g} m",
+               pressure_probes_m=P.probes)
     if true:
         out["rel_error"] = {k: abs(recovered[k] - true[k]) / abs(true[k]) for k in names}
         out["initial_rel_error"] = {k: abs(start[k] - true[k]) / abs(true[k]) for k in names}
-    out["misfit_initial"] = misfit(init_obs)
-    out["misfit_recovered"] = misfit(fitted_obs)
-    if cfg.experiment != "twin":
-        usual = dict(start)
-        usual["c0"] = usual_c0
-        usual["alpha"] = 0.02
-        usual_obs, _, _ = simulate_obs(usual)
-        out["usual"] = {"c0": usual_c0, "alpha": 0.02, "note": "c0 = 10 sqrt(2 g H), scene default alpha"}
-        out["misfit_usual"] = misfit(usual_obs)
-    # series for plots (observation against initial and fitted simulation)
-    if cfg.experiment == "twin":
-        series = {"t": obs_t.tolist(),
-                  "observed_front_Z": obs_ref["front Z"].tolist(),
-                  "initial_front_Z": (np.asarray(init_obs["front"])[sel] / a).tolist(),
-                  "fitted_front_Z": (np.asarray(fitted_obs["front"])[sel] / a).tolist()}
-        for j in range(len(probes)):
-            series[f"observed_P{j}"] = obs_ref["pressure P"][:, j].tolist()
-            series[f"initial_P{j}"] = (np.asarray(init_obs["pressure"])[sel, j] / p_scale).tolist()
-            series[f"fitted_P{j}"] = (np.asarray(fitted_obs["pressure"])[sel, j] / p_scale).tolist()
-    elif cfg.experiment == "martin_moyce":
-        k = max(1, n_steps // 300)
-        series = {"T_ref": obs_t.tolist(), "Z_ref": obs_ref["Martin & Moyce Z"].tolist(),
-                  "T": Tsim[::k].tolist(), "initial_Z": (np.asarray(init_obs["front"]) / a)[::k].tolist(),
-                  "fitted_Z": (np.asarray(fitted_obs["front"]) / a)[::k].tolist(),
-                  "usual_Z": (np.asarray(usual_obs["front"]) / a)[::k].tolist()}
-    else:
-        k = max(1, n_steps // 300)
-
-        def pser(o):
-            return np.asarray(p_of({"pressure": jnp.asarray(o["pressure"])}))[::k].tolist()
-        series = {"T_ref": obs_t.tolist(), "P_ref": obs_ref["Buchner P"].tolist(), "T": Tsim[::k].tolist(),
-                  "initial_P": pser(init_obs), "fitted_P": pser(fitted_obs), "usual_P": pser(usual_obs)}
-    out["series"] = series
-    out["neighbor_capacity"] = int(P.nbrs_now[0].max_occupancy)
-    out["neighbor_regrows"] = list(P.regrows)
+    out["misfit_initial"] = E.misfit(init_obs)
+    out["misfit_recovered"] = E.misfit(fitted_obs)
+    usual_obs = None
+    if P.usual is not None:
+        usual_obs, _, _ = P.simulate_obs({**start, **P.usual})
+        out["usual"] = {**P.usual, "note": "c0 = 10 sqrt(2 g H), scene default alpha"}
+        out["misfit_usual"] = E.misfit(usual_obs)
+    out["series"] = E.series(init_obs, fitted_obs, usual_obs)  # observation against initial and fitted runs
+    out["neighbor_capacity"] = P.neighbors.capacity
+    out["neighbor_regrows"] = list(P.neighbors.regrows)
     out["wall_time_s"] = time.perf_counter() - t0
     return out
 
@@ -485,4 +631,6 @@ def calibrate_eos(overrides: dict | None = None, progress: bool = True) -> dict:
     return calibrate(cfg, progress=progress)
 
 
-__all__ = ["CalibrationConfig", "calibrate", "calibrate_eos", "fit_adam", "CONSTANTS", "EXPERIMENTS"]
+__all__ = ["CalibrationConfig", "Design", "Experiment", "Problem", "Start", "calibrate", "calibrate_eos",
+           "make_problem", "shared_problem", "twin_experiment", "martin_moyce_experiment", "buchner_experiment",
+           "fit_adam", "CONSTANTS", "EXPERIMENTS", "EXPERIMENT_NAMES"]
