@@ -17,11 +17,12 @@ from pathlib import Path
 
 import tomllib
 
+from jaxsph import enable_x64
 from jaxsph.apps import dem_validate as dv
 from jaxsph.apps import studies
 from jaxsph.apps import validate as v
 from jaxsph.apps.bench import bench
-from jaxsph.apps.calibrate import calibrate_eos
+from jaxsph.apps.calibrate import CalibrationConfig, calibrate
 from jaxsph.apps.dem_validate import sweep_dem_bounce, validate_dem_impact
 from jaxsph.apps.waterfall_study import run_waterfall, sweep_waterfall
 from jaxsph.config import ConfigError, override, parse_sets, to_dict
@@ -210,7 +211,10 @@ def cmd_sweep(args):
 def cmd_calibrate(args):
     if args.what != "eos":
         raise ConfigError(f"what: unknown '{args.what}', allowed: eos")
-    return calibrate_eos(_overrides(args), progress=not args.json)
+    cfg = override(CalibrationConfig(), _overrides(args))
+    if cfg.dtype == "float64":  # the library does not switch x64 itself; the command line does, for this setting
+        enable_x64()
+    return calibrate(cfg, progress=not args.json)
 
 
 def cmd_study(args):

@@ -29,8 +29,11 @@ plt.show()"""),
         ("md", "# Calibrating EOS constants by gradient descent (optax)\nA twin experiment: observations made "
                "with known c0 and alpha, the fit starts 50 % off."),
         ("code", HEAD),
-        ("code", """from jaxsph.apps.calibrate import calibrate_eos
+        ("code", """import jaxsph
+from jaxsph.apps.calibrate import calibrate_eos
 sets = {"iterations": "3", "t_end": "0.02", "dtype": "float32"} if SMALL else {}
+if not SMALL:
+    jaxsph.enable_x64()   # the full run uses the calibration's default dtype, float64
 res = calibrate_eos(sets, progress=not SMALL)
 res["true"], res["initial"], res["recovered"], res["rel_error"]"""),
         ("code", """fig, ax = plt.subplots()

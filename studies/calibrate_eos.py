@@ -71,12 +71,16 @@ def plots(res: dict, stem: str):
 
 
 def run_experiment(name: str, sets: list, out_stem: str | None = None):
-    from jaxsph.apps.calibrate import calibrate_eos
-    from jaxsph.config import parse_sets
+    from jaxsph import enable_x64
+    from jaxsph.apps.calibrate import CalibrationConfig, calibrate
+    from jaxsph.config import override, parse_sets
     from jaxsph.io.atomic import write_json
     ov = parse_sets(sets)
     ov.setdefault("experiment", name)
-    res = calibrate_eos(ov, progress=True)
+    cfg = override(CalibrationConfig(), ov)
+    if cfg.dtype == "float64":  # the calibration's default; the library leaves switching x64 to its caller
+        enable_x64()
+    res = calibrate(cfg, progress=True)
     stem = out_stem or f"calibrate_{name}"
     write_json(RESULTS / f"{stem}.json", res)
     for p in plots(res, stem):
