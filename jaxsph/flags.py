@@ -14,17 +14,19 @@ class Flag(enum.IntFlag):
     NEIGHBOR_OVERFLOW = 32
     PENETRATION = 64
     INFLOW = 128
+    CONTACT_OVERFLOW = 256
 
 
 DESCRIPTION = {
     Flag.NAN: "non-finite position, velocity or density",
     Flag.DENSITY: "density outside the allowed range",
-    Flag.TIME_STEP: "time step above its stability limit",
+    Flag.TIME_STEP: "time step above its stability limit (DEM: a contact at the current speeds lasts too few steps)",
     Flag.LEFT_BOX: "particle left the neighbour-search box",
     Flag.WALL_CROSSING: "fluid particle crossed a wall",
     Flag.NEIGHBOR_OVERFLOW: "neighbour list overflow could not be recovered",
     Flag.PENETRATION: "particle penetrated a wall",
     Flag.INFLOW: "the inflow's reserve pool ran out of particles (raise inflow_reserve)",
+    Flag.CONTACT_OVERFLOW: "a particle has more contacts than the DEM contact table holds (raise max_contacts)",
 }
 
 

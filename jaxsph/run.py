@@ -32,7 +32,7 @@ from jaxsph.flags import Flag, SimulationError
 REGROW_FACTOR = 1.2
 
 FATAL_DEFAULT = int(Flag.NAN | Flag.DENSITY | Flag.TIME_STEP | Flag.LEFT_BOX | Flag.WALL_CROSSING | Flag.PENETRATION
-                    | Flag.INFLOW)
+                    | Flag.INFLOW | Flag.CONTACT_OVERFLOW)
 
 
 class Health(NamedTuple):

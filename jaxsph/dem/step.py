@@ -70,6 +70,7 @@ class DEMParams(NamedTuple):
     kt_ratio: float = 2.0 / 7.0  # tangential / normal stiffness
     tangential_damping: float = 0.0  # gamma_t = 2 tangential_damping sqrt(m* k_t)
     dt_max: float = 1.0  # the refused-above time step (flag TIME_STEP when dt > dt_max)
+    min_contact_steps: float = 10.0  # flag TIME_STEP when a contact at the current speeds lasts fewer steps
     rolling_friction: float = 0.0  # rolling resistance torque mu_r R* F_n against the relative rotation
 
 
@@ -82,6 +83,7 @@ class State(NamedTuple):
     hist: Optional[jax.Array] = None  # (N, C, dim) tangential spring displacement per stored contact (m)
     hist_j: Optional[jax.Array] = None  # (N, C) partner id of each stored contact (N: empty)
     whist: Optional[jax.Array] = None  # (N, W, dim) wall tangential springs
+    n_contacts: Optional[jax.Array] = None  # (N,) int32 particle contacts at this step (> max_contacts: overflow)
 
 
 class Consts(NamedTuple):
@@ -133,7 +135,7 @@ def initial_state(physics: DEMPhysics, pos, vel, n_walls=None, dtype=jnp.float32
         c = physics.max_contacts
         st = st._replace(omega=jnp.zeros((n, n_rot(dim)), dtype), alpha=jnp.zeros((n, n_rot(dim)), dtype),
                          hist=jnp.zeros((n, c, dim), dtype), hist_j=jnp.full((n, c), n, jnp.int32),
-                         whist=jnp.zeros((n, len(physics.walls), dim), dtype))
+                         whist=jnp.zeros((n, len(physics.walls), dim), dtype), n_contacts=jnp.zeros((n,), jnp.int32))
     return st
 
 
@@ -203,7 +205,8 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         return pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv
 
     def forces(pos, vel, omega, hist, hist_j, whist, nbrs, p: DEMParams, c: Consts):
-        """Contact force (N, dim), torque, and the new histories."""
+        """Contact force (N, dim), torque, the new histories and the number of particle contacts per particle
+        (friction only; more than ``max_contacts`` of them cannot all keep their history: ``check`` flags it)."""
         pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv = pair_geometry(pos, vel, p, c, nbrs)
         estar = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
         damp = cl.damping(spring_law, p.restitution, ph.damping)
@@ -211,7 +214,7 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         fn, kn = cl.normal_force(spring_law, delta, ddot, estar, rstar, mstar, p.stiffness, damp)
         fn = jnp.where(contact, fn, 0.0)
         force = jnp.sum(fn[..., None] * n, axis=1)
-        torque = None
+        torque = n_contacts = None
         if rot:
             _traced("tangential")
             w_j = gather_j(omega, pairs)
@@ -223,6 +226,7 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             force = force + jnp.sum(ft, axis=1)
             torque = jnp.sum(cross_r(-r_i[..., None] * n, ft), axis=1)
             hist, hist_j = _store(h_new, nbrs.idx, contact, ph.max_contacts)
+            n_contacts = jnp.sum(contact, axis=1, dtype=jnp.int32)
             if ph.rolling:
                 _traced("rolling")
                 torque = torque + jnp.sum(_rolling(omega[:, None, :] - w_j, fn, rstar, mstar, p), axis=1)
@@ -252,7 +256,7 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
                     torque = torque + jnp.sum(_rolling(wi, fw, rw, mw, p), axis=1)
         if law == "impulse":
             force = jnp.zeros_like(force)
-        return force, torque, hist, hist_j, whist
+        return force, torque, hist, hist_j, whist, n_contacts
 
     def impulses(pos, vel, p, c, nbrs):
         """The impulse form (000): approaching contacts get v_n -> -e v_n (pairs summed, Jacobi-style)."""
@@ -276,7 +280,7 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         vh = s.vel + 0.5 * dt * s.acc
         pos = jnp.where(free, shift(s.pos, dt * vh), s.pos)
         wh = s.omega + 0.5 * dt * s.alpha if rot else None
-        force, torque, hist, hist_j, whist = forces(pos, vh, wh, s.hist, s.hist_j, s.whist, nbrs, p, c)
+        force, torque, hist, hist_j, whist, n_contacts = forces(pos, vh, wh, s.hist, s.hist_j, s.whist, nbrs, p, c)
         m, inv = props(p, c)
         acc = force * inv[:, None]
         if ph.gravity:
@@ -290,9 +294,38 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         inertia = 0.4 * m * c.radius ** 2
         alpha = jnp.where(free, torque / inertia[:, None], 0.0)
         omega = wh + 0.5 * dt * alpha
-        return State(pos, vel, acc, omega, alpha, hist, hist_j, whist)
+        return State(pos, vel, acc, omega, alpha, hist, hist_j, whist, n_contacts)
 
     box = jnp.asarray(spec.box)
+
+    def contact_steps(s: State, p: DEMParams, c: Consts):
+        """Steps per contact t_c / dt (N,) of the shortest contact each particle can make at the current speeds.
+
+        Hertz (Chung & Ooi 2011, eq. for the contact duration): t_c = 2.87 (m*^2 / (R* E*^2 v))^(1/5) at relative
+        normal speed v; linear: t_c = pi sqrt(m*/k).  Particle i against a partner of the smallest radius present
+        (m*, R* of that pair; the partner's speed bounded by |v_i| when i is the faster of the two, so v <= 2 |v_i|),
+        and against the walls at v = |v_i| (R* = R_i, m* = m_i).  Every pair's contact time is bounded below by the
+        value of its faster member, so the flag fires whenever some possible contact is resolved too coarsely."""
+        m, _ = props(p, c)
+        free = ~c.fixed
+        r_min = jnp.min(c.radius)
+        m_min = mass_of(p, r_min)
+        speed = jnp.sqrt(jnp.sum(s.vel * s.vel, -1))
+        big = jnp.asarray(jnp.inf, s.vel.dtype)
+
+        def t_c(estar, rstar, mstar, v):
+            if spring_law == "linear":
+                return jnp.pi * jnp.sqrt(mstar / p.stiffness) * jnp.ones_like(v)
+            ok = v > 0.0
+            t = 2.87 * (mstar * mstar / (rstar * estar * estar * jnp.where(ok, v, 1.0))) ** 0.2
+            return jnp.where(ok, t, big)
+
+        es = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
+        tc = t_c(es, c.radius * r_min / (c.radius + r_min), m * m_min / (m + m_min), 2.0 * speed)
+        if planes:
+            ew = cl.e_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
+            tc = jnp.minimum(tc, t_c(ew, c.radius, m, speed))
+        return jnp.where(free, tc / p.dt, big)
 
     def check(s: State, p: DEMParams, c: Consts):
         bad = {Flag.NAN: ~(jnp.all(jnp.isfinite(s.pos), -1) & jnp.all(jnp.isfinite(s.vel), -1))}
@@ -302,6 +335,10 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             _, _, dist = wl.wall_geometry(planes, s.pos, c.radius)
             bad[Flag.PENETRATION] = ~c.fixed & jnp.any(dist < 0.0, -1)
         bad[Flag.TIME_STEP] = jnp.zeros(s.pos.shape[:1], bool).at[0].set(p.dt > p.dt_max)
+        if law != "impulse":  # the impulse law has no contact duration to resolve
+            bad[Flag.TIME_STEP] = bad[Flag.TIME_STEP] | (contact_steps(s, p, c) < p.min_contact_steps)
+        if rot:
+            bad[Flag.CONTACT_OVERFLOW] = s.n_contacts > ph.max_contacts
         flags, first = combine(bad)
         return flags, first, jnp.zeros((), jnp.int32)
 
