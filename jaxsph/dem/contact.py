@@ -182,6 +182,60 @@ def tangential_force(hist, vt, n, fn, kn, contact, mu, kt_ratio, gt_ratio, mstar
     return jnp.where(c, ft_lim, 0.0), jnp.where(c, h, 0.0)
 
 
+def g_star(E1, nu1, E2, nu2):
+    """Effective shear modulus G* (Pa) of Mindlin's tangential stiffness: 1/G* = (2 - nu1)/G1 + (2 - nu2)/G2 with
+    G = E / (2 (1 + nu)) (Mindlin 1949; Di Renzo & Di Maio 2004, eq. 10)."""
+    return 1.0 / (2.0 * (2.0 - nu1) * (1.0 + nu1) / E1 + 2.0 * (2.0 - nu2) * (1.0 + nu2) / E2)
+
+
+def _safe_norm(x):
+    """(|x|, |x| > 0) over the last axis, with a finite gradient at x = 0."""
+    s2 = jnp.sum(x * x, -1, keepdims=True)
+    ok = s2 > 0.0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, s2, 1.0)), 0.0), ok
+
+
+def mindlin_force(hist, dxi, vt, n, fn, delta, gstar, rstar, mstar, c, contact, mu):
+    """Hertz-Mindlin no-slip tangential force with Cundall-Strack history and a Coulomb limit.
+
+    The EDEM / LIGGGHTS Hertz-Mindlin form (DEM Solutions, EDEM theory reference guide; LIGGGHTS
+    ``tangential_model history`` with ``model hertz``; Di Renzo & Di Maio 2004, Chem. Eng. Sci. 59, 525):
+
+    - tangential stiffness S_t = 8 G* sqrt(R* delta) (N/m), ``gstar`` G* from ``g_star``; its ratio to the normal
+      S_n = 2 E* sqrt(R* delta) is 2 (1 - nu) / (2 - nu) for equal materials (0.82 at nu = 0.3);
+    - damping of the normal law's form, -c sqrt(S_t m*) v_t, with the normal law's dimensionless coefficient ``c``
+      (c = -2 sqrt(5/6) beta, beta = ln e / sqrt(ln^2 e + pi^2) with ``damping="formula"``, or its calibrated value);
+    - the spring displacement xi (``hist``, m) is rotated onto the current tangent plane (its length kept), advanced
+      by the step's tangential displacement, and the trial force F_t = -S_t xi - c sqrt(S_t m*) v_t is capped at the Coulomb limit mu F_n: when
+      capped, F_t = mu F_n F_t / |F_t| and xi is rescaled to -F_t / S_t (so S_t |xi| = mu F_n).  The force follows
+      the stiffness as the overlap changes (F_t = -S_t(delta) xi at fixed xi).
+
+    ``dxi`` the tangential displacement of the contact point over the step (m), ``vt`` the tangential relative
+    velocity at the contact point (m/s) for the damping.  Returns (force on i (..., dim), new history); both zero outside
+    contact.
+    """
+    h0 = hist - jnp.sum(hist * n, -1, keepdims=True) * n
+    len0, _ = _safe_norm(hist)
+    len1, ok1 = _safe_norm(h0)
+    h = jnp.where(ok1, h0 * (len0 / jnp.where(ok1, len1, 1.0)), 0.0) + dxi
+    d, _ = _pos(delta)  # outside contact (masked below) d = 1 keeps S_t > 0 and every gradient finite
+    st = (8.0 * gstar * jnp.sqrt(rstar * d))[..., None]
+    ft = -st * h - c * jnp.sqrt(st * mstar[..., None]) * vt
+    fmax = (mu * fn)[..., None]
+    fl, okf = _safe_norm(ft)
+    big = fl > fmax
+    ft = jnp.where(big, fmax * ft / jnp.where(okf, fl, 1.0), ft)
+    h = jnp.where(big, -ft / st, h)
+    cm = contact[..., None]
+    return jnp.where(cm, ft, 0.0), jnp.where(cm, h, 0.0)
+
+
+def mindlin_energy(hist, delta, gstar, rstar):
+    """Energy stored in the tangential spring (J): S_t |xi|^2 / 2, S_t = 8 G* sqrt(R* delta)."""
+    d, ok = _pos(delta)
+    return jnp.where(ok, 4.0 * gstar * jnp.sqrt(rstar * d) * jnp.sum(hist * hist, -1), 0.0)
+
+
 # -------------------------------------------------------------------------------------------------- Hertz oracle
 
 def hertz_oracle(estar, rstar, mstar, v):

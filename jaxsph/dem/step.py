@@ -4,8 +4,10 @@
 generic runner (``jaxsph.run``).  ``physics`` (``DEMPhysics``) is the static, hashable description of which terms
 exist; every number is in the traced ``DEMParams`` so vmap / grad over e.g. the restitution need no rebuild.
 Terms the physics does not declare are never traced: without friction there is no tangential force, no
-rotation, and the state carries no tangential history (``omega``, ``alpha``, ``hist``, ``hist_j``, ``whist`` are
-None).
+rotation, and the state carries no tangential history (``omega``, ``alpha``, ``hist``, ``hist_j``, ``whist``,
+``n_contacts`` are None); without ``rolling`` no rolling torque.  With friction the tangential law is Hertz-Mindlin
+no-slip by default (``tangential="mindlin"``, ``contact.mindlin_force``) or the spring k_t = kt_ratio x normal
+stiffness (``"linear_ratio"``, ``contact.tangential_force``).
 
 Velocity Verlet (kick-drift-kick, one force evaluation per step), with the damping evaluated at the half-step
 velocity: v' = v_n + dt/2 a_n, x_{n+1} = x_n + dt v', a_{n+1} = F(x_{n+1}, v')/m, v_{n+1} = v' + dt/2 a_{n+1}
@@ -15,7 +17,12 @@ contacts so a_0 = g.
 Tangential history (Cundall-Strack) is kept in a per-particle contact table of ``max_contacts`` slots keyed by the
 partner's id (``hist_j``), independent of the neighbour list's slot order and capacity, so it survives
 rebuilds and regrowth: each step the table is matched against the current neighbour ids, advanced, and
-re-compacted to the contacts now active.  Wall histories are (N, walls, dim) arrays.
+re-compacted to the contacts now active.  A particle with more contacts than slots would lose the history of the
+extra ones: ``n_contacts`` records the count and ``check`` raises ``Flag.CONTACT_OVERFLOW``.  Wall histories are
+(N, walls, dim) arrays.
+
+``check`` raises ``Flag.TIME_STEP`` when dt > ``dt_max`` or when a contact the particles can make at their current
+speeds would last fewer than ``min_contact_steps`` steps (``contact_steps``).
 """
 
 from __future__ import annotations
@@ -42,10 +49,14 @@ def _traced(name):
 
 
 class DEMPhysics(NamedTuple):
-    """Static description.  ``contact_law``: hertz | linear | impulse; ``damping``: calibrated | formula."""
+    """Static description.  ``contact_law``: hertz | linear | impulse; ``damping``: calibrated | formula;
+    ``tangential`` (with friction): mindlin (Hertz-Mindlin no-slip, S_t = 8 G* sqrt(R* delta), damped like the normal
+    law; needs contact_law=hertz) | linear_ratio (k_t = kt_ratio x normal stiffness, damping ratio
+    ``tangential_damping``); ``rolling``: constant rolling-resistance torque (Ai et al. 2011 model A), off unless set."""
     dim: int = 3
     contact_law: str = "hertz"
     friction: bool = False
+    tangential: str = "mindlin"
     damping: str = "calibrated"
     walls: tuple = ()  # tuple of walls.Plane
     gravity: bool = True
@@ -67,8 +78,8 @@ class DEMParams(NamedTuple):
     friction: float = 0.0
     wall_friction: float = 0.0
     stiffness: float = 1e5  # linear law spring constant k (N/m)
-    kt_ratio: float = 2.0 / 7.0  # tangential / normal stiffness
-    tangential_damping: float = 0.0  # gamma_t = 2 tangential_damping sqrt(m* k_t)
+    kt_ratio: float = 2.0 / 7.0  # tangential / normal stiffness (tangential="linear_ratio")
+    tangential_damping: float = 0.0  # gamma_t = 2 tangential_damping sqrt(m* k_t) (tangential="linear_ratio")
     dt_max: float = 1.0  # the refused-above time step (flag TIME_STEP when dt > dt_max)
     min_contact_steps: float = 10.0  # flag TIME_STEP when a contact at the current speeds lasts fewer steps
     rolling_friction: float = 0.0  # rolling resistance torque mu_r R* F_n against the relative rotation
@@ -179,7 +190,12 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         raise ConfigError(f"contact_law: unknown '{law}', allowed: hertz, linear, impulse")
     if law == "impulse" and ph.friction:
         raise ConfigError("friction: the impulse contact law is frictionless (set friction=0 or contact_law=hertz)")
+    if ph.tangential not in ("mindlin", "linear_ratio"):
+        raise ConfigError(f"tangential: unknown '{ph.tangential}', allowed: mindlin, linear_ratio")
+    if ph.friction and ph.tangential == "mindlin" and law != "hertz":
+        raise ConfigError(f"tangential: mindlin needs contact_law=hertz (got {law}); use tangential=linear_ratio")
     rot = ph.friction
+    mindlin = ph.tangential == "mindlin"
     disp = displacement_fn(spec)
     _, shift = space.periodic(jnp.asarray(spec.box)) if spec.periodic else space.free()
     planes = ph.walls
@@ -221,8 +237,13 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             vc = vrel - cross_w(r_i[..., None] * omega[:, None, :] + r_j[..., None] * w_j, n)
             vt = vc - jnp.sum(vc * n, -1, keepdims=True) * n
             h_old = _lookup(hist, hist_j, nbrs.idx)
-            ft, h_new = cl.tangential_force(h_old, vt, n, fn, kn, contact, p.friction, p.kt_ratio,
-                                            p.tangential_damping, mstar, p.dt)
+            if mindlin:
+                gs = cl.g_star(p.youngs, p.poisson, p.youngs, p.poisson)
+                ft, h_new = cl.mindlin_force(h_old, vt * p.dt, vt, n, fn, delta, gs, rstar, mstar, damp, contact,
+                                             p.friction)
+            else:
+                ft, h_new = cl.tangential_force(h_old, vt, n, fn, kn, contact, p.friction, p.kt_ratio,
+                                                p.tangential_damping, mstar, p.dt)
             force = force + jnp.sum(ft, axis=1)
             torque = jnp.sum(cross_r(-r_i[..., None] * n, ft), axis=1)
             hist, hist_j = _store(h_new, nbrs.idx, contact, ph.max_contacts)
@@ -247,8 +268,13 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             if rot:
                 vcw = vw - cross_w(rw[..., None] * omega[:, None, :], nwb)
                 vtw = vcw - jnp.sum(vcw * nwb, -1, keepdims=True) * nwb
-                ftw, whist = cl.tangential_force(whist, vtw, nwb, fw, kw, cw, p.wall_friction, p.kt_ratio,
-                                                 p.tangential_damping, mw, p.dt)
+                if mindlin:
+                    gw = cl.g_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
+                    ftw, whist = cl.mindlin_force(whist, vtw * p.dt, vtw, nwb, fw, dw, gw, rw, mw, dampw, cw,
+                                                  p.wall_friction)
+                else:
+                    ftw, whist = cl.tangential_force(whist, vtw, nwb, fw, kw, cw, p.wall_friction, p.kt_ratio,
+                                                     p.tangential_damping, mw, p.dt)
                 force = force + jnp.sum(ftw, axis=1)
                 torque = torque + jnp.sum(cross_r(-rw[..., None] * nwb, ftw), axis=1)
                 if ph.rolling:
@@ -342,8 +368,15 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         flags, first = combine(bad)
         return flags, first, jnp.zeros((), jnp.int32)
 
+    def tangential_energy(h, delta, gstar, estar, rstar, p):
+        if mindlin:
+            return cl.mindlin_energy(h, delta, gstar, rstar)
+        kn = cl.normal_force(spring_law, delta, 0.0, estar, rstar, 1.0, p.stiffness, 0.0)[1]
+        return 0.5 * p.kt_ratio * kn * jnp.sum(h * h, -1)
+
     def energy(s: State, nbrs, p: DEMParams, c: Consts):
-        """(kinetic incl. rotational, elastic, gravitational) energy (J); elastic from the normal springs only."""
+        """(kinetic incl. rotational, elastic, gravitational) energy (J); elastic: the normal springs and, with
+        friction, the tangential springs (S_t |xi|^2 / 2 with mindlin, k_t |xi|^2 / 2 with linear_ratio)."""
         m, inv = props(p, c)
         free = ~c.fixed
         ke = 0.5 * jnp.sum(jnp.where(free, m * jnp.sum(s.vel ** 2, -1), 0.0))
@@ -352,12 +385,18 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, _, _ = pair_geometry(s.pos, s.vel, p, c, nbrs)
         estar = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
         el = 0.5 * jnp.sum(jnp.where(contact, cl.elastic_energy(spring_law, delta, estar, rstar, p.stiffness), 0.0))
+        if rot:  # each pair's spring is stored in both rows (xi_ji = -xi_ij): half of the sum
+            h = _lookup(s.hist, s.hist_j, nbrs.idx)
+            el = el + 0.5 * jnp.sum(jnp.where(contact, tangential_energy(
+                h, delta, cl.g_star(p.youngs, p.poisson, p.youngs, p.poisson), estar, rstar, p), 0.0))
         if planes:
             dw, _, _ = wl.wall_geometry(planes, s.pos, c.radius)
             ew = cl.e_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
-            el = el + jnp.sum(jnp.where(dw > 0.0, cl.elastic_energy(spring_law, dw, ew,
-                                                                   jnp.broadcast_to(c.radius[:, None], dw.shape),
-                                                                   p.stiffness), 0.0))
+            rw = jnp.broadcast_to(c.radius[:, None], dw.shape)
+            el = el + jnp.sum(jnp.where(dw > 0.0, cl.elastic_energy(spring_law, dw, ew, rw, p.stiffness), 0.0))
+            if rot:
+                gw = cl.g_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
+                el = el + jnp.sum(jnp.where(dw > 0.0, tangential_energy(s.whist, dw, gw, ew, rw, p), 0.0))
         pe = jnp.sum(jnp.where(free, m * p.g * s.pos[:, -1], 0.0)) if ph.gravity else jnp.zeros((), s.pos.dtype)
         return ke, el, pe
 

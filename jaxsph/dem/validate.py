@@ -186,6 +186,7 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
     vel = rng.normal(0.0, 0.5, pos.shape)
     radius = R * rng.uniform(0.85, 1.0, n_particles)
     ph = DEMPhysics(dim=dim, contact_law=contact_law, friction=friction, gravity=False,
+                    tangential="mindlin" if contact_law == "hertz" else "linear_ratio",
                     max_contacts=16 if dim == 3 else 8)
     spec = NeighborSpec(box=(box,) * dim, cutoff=2.0 * R, skin=skin * R, periodic=True)
     tc = contact_duration(contact_law, 1e7, 0.3, 1e10, 0.3, 2500.0, 0.85 * R, 2.0, 100.0, walls=False)

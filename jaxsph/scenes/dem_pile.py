@@ -51,8 +51,11 @@ class DemPileConfig:
     wall_friction: float = setting(0.5, "-", 0.0, 10.0, "particle-wall Coulomb friction", lo_open=False)
     rolling_friction: float = setting(0.1, "-", 0.0, 10.0, "rolling resistance mu_r (torque mu_r R* F_n)",
                                       lo_open=False)
-    kt_ratio: float = setting(2.0 / 7.0, "-", 0.0, 10.0, "tangential / normal stiffness")
-    tangential_damping: float = setting(0.2, "-", 0.0, 10.0, "tangential damping ratio", lo_open=False)
+    tangential: str = setting("mindlin", choices=("mindlin", "linear_ratio"),
+                              doc="tangential law: Hertz-Mindlin no-slip (hertz only) or k_t = kt_ratio x k_n")
+    kt_ratio: float = setting(2.0 / 7.0, "-", 0.0, 10.0, "tangential / normal stiffness (linear_ratio)")
+    tangential_damping: float = setting(0.2, "-", 0.0, 10.0, "tangential damping ratio (linear_ratio)",
+                                        lo_open=False)
     contact_law: str = setting("hertz", choices=("hertz", "linear"), doc="normal contact law")
     stiffness: float = setting(2e4, "N/m", 0.0, None, "linear law spring k")
     damping: str = setting("calibrated", choices=("calibrated", "formula"), doc="damping from e")
@@ -98,6 +101,7 @@ def build(cfg: DemPileConfig) -> Setup:
                           cfg.poisson, cfg.density, r_min, v_ref, cfg.stiffness)
     dt, dt_max = choose_dt(tc, cfg.dt_factor, cfg.dt)
     ph = DEMPhysics(dim=dim, contact_law=cfg.contact_law, friction=cfg.friction > 0 or cfg.wall_friction > 0,
+                    tangential=cfg.tangential,
                     damping=cfg.damping, walls=planes, gravity=True, max_contacts=10 if dim == 2 else 16,
                     rolling=cfg.rolling_friction > 0 and (cfg.friction > 0 or cfg.wall_friction > 0))
     spec = NeighborSpec(box=box, cutoff=2.0 * R, skin=0.5 * R)
