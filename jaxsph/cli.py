@@ -207,8 +207,8 @@ def cmd_sweep(args):
                                progress=not args.json, autodiff=not args.no_autodiff, method=args.batching)
     if args.scene == "dem_bounce":
         es = _floats("restitution", args.restitution or "0.1,0.3,0.5,0.7,0.9")
-        if any(e > 1 for e in es):
-            raise ConfigError(f"--restitution: values must be in (0, 1], got {args.restitution!r}")
+        if any(not 0.01 <= e <= 1 for e in es):
+            raise ConfigError(f"--restitution: values must be in [0.01, 1], got {args.restitution!r}")
         from jaxsph.dem.validate import sweep_dem_bounce
         return sweep_dem_bounce(es, ov)
     raise ConfigError(f"scene: unknown '{args.scene}' for sweep, allowed: waterfall, dem_bounce")

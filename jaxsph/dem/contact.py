@@ -157,17 +157,17 @@ def normal_force(law: str, delta, ddot, estar, rstar, mstar, k_lin, c):
     return jnp.where(ok, jnp.maximum(f, 0.0), 0.0), jnp.where(ok, kn, 0.0)
 
 
-def tangential_force(hist, vt, n, fn, kn, contact, mu, kt_ratio, gt_ratio, mstar, dt):
+def tangential_force(hist, vt, n, fn, kn, contact, mu, kt_ratio, gt_ratio, mstar, dt, dxi=None):
     """Cundall-Strack spring with a Coulomb limit.
 
     ``hist`` (..., dim) the stored tangential spring displacement (m), ``vt`` tangential relative velocity at the
     contact point (m/s), ``n`` contact normal, ``fn`` normal force, ``kn`` normal stiffness: k_t = kt_ratio kn,
-    damping gamma_t = 2 gt_ratio sqrt(m* k_t).  Returns (force on i (..., dim), new history).  The history is
-    projected onto the current tangent plane, reset outside contact, and rescaled while sliding so that
-    |k_t xi + gamma_t v_t| = mu fn.
+    damping gamma_t = 2 gt_ratio sqrt(m* k_t); ``dxi`` the spring's increment over the step (default v_t dt).
+    Returns (force on i (..., dim), new history).  The history is projected onto the current tangent plane, reset
+    outside contact, and rescaled while sliding so that |k_t xi + gamma_t v_t| = mu fn.
     """
     h = hist - jnp.sum(hist * n, -1, keepdims=True) * n
-    h = h + vt * dt
+    h = h + (vt * dt if dxi is None else dxi)
     kt = (kt_ratio * kn)[..., None]
     gt = 2.0 * gt_ratio * jnp.sqrt(mstar[..., None] * kt)
     ft = -kt * h - gt * vt
@@ -211,8 +211,8 @@ def mindlin_force(hist, dxi, vt, n, fn, delta, gstar, rstar, mstar, c, contact, 
       the stiffness as the overlap changes (F_t = -S_t(delta) xi at fixed xi).
 
     ``dxi`` the tangential displacement of the contact point over the step (m), ``vt`` the tangential relative
-    velocity at the contact point (m/s) for the damping.  Returns (force on i (..., dim), new history); both zero outside
-    contact.
+    velocity at the contact point (m/s) for the damping.  Returns (force on i (..., dim), new history); both zero
+    outside contact.
     """
     h0 = hist - jnp.sum(hist * n, -1, keepdims=True) * n
     len0, _ = _safe_norm(hist)

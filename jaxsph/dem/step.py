@@ -9,10 +9,16 @@ rotation, and the state carries no tangential history (``omega``, ``alpha``, ``h
 no-slip by default (``tangential="mindlin"``, ``contact.mindlin_force``) or the spring k_t = kt_ratio x normal
 stiffness (``"linear_ratio"``, ``contact.tangential_force``).
 
-Velocity Verlet (kick-drift-kick, one force evaluation per step), with the damping evaluated at the half-step
-velocity: v' = v_n + dt/2 a_n, x_{n+1} = x_n + dt v', a_{n+1} = F(x_{n+1}, v')/m, v_{n+1} = v' + dt/2 a_{n+1}
-(the same for omega with torques).  ``state.acc`` is the acceleration at ``state.pos``; scenes start without
-contacts so a_0 = g.
+Velocity Verlet (kick-drift-kick, one force evaluation per step) with the velocity-dependent forces (damping,
+the direction of sliding friction and rolling resistance) evaluated at a predicted end-of-step velocity:
+v' = v_n + dt/2 a_n, x_{n+1} = x_n + dt v', v~ = v_n + dt a_n, a_{n+1} = F(x_{n+1}, v~)/m,
+v_{n+1} = v' + dt/2 a_{n+1} (the same for omega with torques).  This is the modified velocity Verlet of Groot &
+Warren (1997, J. Chem. Phys. 107, 4423) with lambda = 1: v~ is v_{n+1} to O(dt^2), where the half-step velocity v'
+(lambda = 1/2) lags it by dt/2 a, a first-order error in the dissipated energy that grows as the restitution falls
+(a Hertz bounce at e = 0.1 and dt = t_c/50: rebound height -11 % with v', -3.1 % with v~ against the exact
+solution of the same contact law).  The tangential springs advance by the contact point's displacement over the
+step, dt times the half-step relative velocity.  ``state.acc`` is the acceleration at ``state.pos``; scenes start
+without contacts so a_0 = g.
 
 Tangential history (Cundall-Strack) is kept in a per-particle contact table of ``max_contacts`` slots keyed by the
 partner's id (``hist_j``), independent of the neighbour list's slot order and capacity, so it survives
@@ -220,9 +226,14 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         rstar = r_i * r_j / (r_i + r_j)
         return pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv
 
-    def forces(pos, vel, omega, hist, hist_j, whist, nbrs, p: DEMParams, c: Consts):
+    def forces(pos, vel, omega, hist, hist_j, whist, nbrs, p: DEMParams, c: Consts, vel_half=None, omega_half=None):
         """Contact force (N, dim), torque, the new histories and the number of particle contacts per particle
-        (friction only; more than ``max_contacts`` of them cannot all keep their history: ``check`` flags it)."""
+        (friction only; more than ``max_contacts`` of them cannot all keep their history: ``check`` flags it).
+
+        ``vel``, ``omega``: the velocities of the velocity-dependent forces; ``vel_half``, ``omega_half`` (default:
+        the same) those whose dt multiple is the step's displacement (the tangential spring increments)."""
+        vel_half = vel if vel_half is None else vel_half
+        omega_half = omega if omega_half is None else omega_half
         pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv = pair_geometry(pos, vel, p, c, nbrs)
         estar = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
         damp = cl.damping(spring_law, p.restitution, ph.damping)
@@ -234,16 +245,20 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         if rot:
             _traced("tangential")
             w_j = gather_j(omega, pairs)
-            vc = vrel - cross_w(r_i[..., None] * omega[:, None, :] + r_j[..., None] * w_j, n)
-            vt = vc - jnp.sum(vc * n, -1, keepdims=True) * n
+
+            def tangential_velocity(v, w, v_j, w_j):
+                vc = v[:, None, :] - v_j - cross_w(r_i[..., None] * w[:, None, :] + r_j[..., None] * w_j, n)
+                return vc - jnp.sum(vc * n, -1, keepdims=True) * n
+            vt = tangential_velocity(vel, omega, gather_j(vel, pairs), w_j)
+            dxi = p.dt * tangential_velocity(vel_half, omega_half, *gather_j((vel_half, omega_half), pairs))
             h_old = _lookup(hist, hist_j, nbrs.idx)
             if mindlin:
                 gs = cl.g_star(p.youngs, p.poisson, p.youngs, p.poisson)
-                ft, h_new = cl.mindlin_force(h_old, vt * p.dt, vt, n, fn, delta, gs, rstar, mstar, damp, contact,
+                ft, h_new = cl.mindlin_force(h_old, dxi, vt, n, fn, delta, gs, rstar, mstar, damp, contact,
                                              p.friction)
             else:
                 ft, h_new = cl.tangential_force(h_old, vt, n, fn, kn, contact, p.friction, p.kt_ratio,
-                                                p.tangential_damping, mstar, p.dt)
+                                                p.tangential_damping, mstar, p.dt, dxi)
             force = force + jnp.sum(ft, axis=1)
             torque = jnp.sum(cross_r(-r_i[..., None] * n, ft), axis=1)
             hist, hist_j = _store(h_new, nbrs.idx, contact, ph.max_contacts)
@@ -266,15 +281,18 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             fw = jnp.where(cw, fw, 0.0)
             force = force + jnp.sum(fw[..., None] * nwb, axis=1)
             if rot:
-                vcw = vw - cross_w(rw[..., None] * omega[:, None, :], nwb)
-                vtw = vcw - jnp.sum(vcw * nwb, -1, keepdims=True) * nwb
+                def wall_tangential_velocity(v, w):
+                    vcw = jnp.broadcast_to(v[:, None, :], nwb.shape) - cross_w(rw[..., None] * w[:, None, :], nwb)
+                    return vcw - jnp.sum(vcw * nwb, -1, keepdims=True) * nwb
+                vtw = wall_tangential_velocity(vel, omega)
+                dxw = p.dt * wall_tangential_velocity(vel_half, omega_half)
                 if mindlin:
                     gw = cl.g_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
-                    ftw, whist = cl.mindlin_force(whist, vtw * p.dt, vtw, nwb, fw, dw, gw, rw, mw, dampw, cw,
+                    ftw, whist = cl.mindlin_force(whist, dxw, vtw, nwb, fw, dw, gw, rw, mw, dampw, cw,
                                                   p.wall_friction)
                 else:
                     ftw, whist = cl.tangential_force(whist, vtw, nwb, fw, kw, cw, p.wall_friction, p.kt_ratio,
-                                                     p.tangential_damping, mw, p.dt)
+                                                     p.tangential_damping, mw, p.dt, dxw)
                 force = force + jnp.sum(ftw, axis=1)
                 torque = torque + jnp.sum(cross_r(-rw[..., None] * nwb, ftw), axis=1)
                 if ph.rolling:
@@ -306,7 +324,10 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         vh = s.vel + 0.5 * dt * s.acc
         pos = jnp.where(free, shift(s.pos, dt * vh), s.pos)
         wh = s.omega + 0.5 * dt * s.alpha if rot else None
-        force, torque, hist, hist_j, whist, n_contacts = forces(pos, vh, wh, s.hist, s.hist_j, s.whist, nbrs, p, c)
+        vp = s.vel + dt * s.acc  # predicted v_{n+1} for the velocity-dependent forces
+        wp = s.omega + dt * s.alpha if rot else None
+        force, torque, hist, hist_j, whist, n_contacts = forces(pos, vp, wp, s.hist, s.hist_j, s.whist, nbrs, p, c,
+                                                                vh, wh)
         m, inv = props(p, c)
         acc = force * inv[:, None]
         if ph.gravity:

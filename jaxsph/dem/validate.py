@@ -61,9 +61,10 @@ def validate_dem_impact(cfg=None, overrides: dict = None) -> dict:
     measured restitution for e in 0.2 ... 0.98, all six runs in one vmapped jit.
 
     Without ``cfg`` the run uses dt = t_c/200 and a contact onset half-way through a step (``onset_phase=0.5``):
-    at dt = t_c/50 the measured e = 0.2 depends on where in a step the contact starts (-0.5 % ... -3 %)."""
+    at dt = t_c/50 the measured e = 0.2 depends on where in a step the contact starts (-1.1 % ... +1.4 % in test 3
+    over onset phases 0, 1/4, 1/2, 3/4; at t_c/200 and phase 1/2 -0.07 %)."""
     from jaxsph.scenes import dem_impact as di
-    if cfg is None:  # validation resolution: the onset-phase error of e at t_c/50 is up to 3 % for e = 0.2
+    if cfg is None:  # validation resolution: the onset-phase error of e at t_c/50 is up to 1.4 % for e = 0.2
         cfg = override(di.DemImpactConfig(), {"dt_factor": "0.005", "onset_phase": "0.5"})
     if overrides:
         cfg = override(cfg, overrides)
@@ -113,6 +114,10 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
     """Rebound height for each e, with d(rebound)/de by forward-mode AD (jvp through the whole run) and by
     central finite differences (e +- fd_step as extra members): ALL members in one vmapped jit.
 
+    ``expected`` is the continuous model's rebound ratio (``dem_bounce.rebound_oracle``: the same contact law solved
+    accurately with gravity acting through the contact; e^2 without gravity, ``e_squared``), and
+    ``d_rebound_d_e_exact`` its derivative (central differences of the oracle, step 1e-4).  e in [0.01, 1].
+
     ``shard`` (None: when more than one device is present): the members (and their params, states, neighbour
     lists) are split over all devices along the batch axis (``jaxsph.sweep``; padded to a multiple of the
     device count, the padding dropped); the results equal the unsharded sweep.  Recorded as ``n_devices``."""
@@ -123,6 +128,9 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
         cfg = override(cfg, overrides)
     setup = db.build(cfg)
     es = np.asarray([float(e) for e in restitutions])
+    if np.any(es < db.E_MIN) or np.any(es > 1.0):
+        from jaxsph.config import ConfigError
+        raise ConfigError(f"restitution: values must be in [{db.E_MIN}, 1], got {es.tolist()}")
     h = min(fd_step, 0.5 * float(np.min(es)), 0.5 * float(np.min(1.0 - es)) if np.all(es < 1) else fd_step)
     members = np.concatenate([es, es + h, es - h])
     n = len(members)
@@ -156,11 +164,14 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
     h0 = cfg.height
     flying = db.in_flight(setup, st, None)
     fd = (hh[k:2 * k] - hh[2 * k:]) / (2.0 * h)
-    exact = 2.0 * es * h0
+    oracle = np.array([db.rebound_oracle(cfg, e) for e in es])
+    ho = 1e-4
+    exact = np.array([(db.rebound_oracle(cfg, min(e + ho, 1.0)) - db.rebound_oracle(cfg, e - ho))
+                      / (min(e + ho, 1.0) - e + ho) for e in es]) * h0
     ad = jv[:k]
     return dict(case="dem_bounce", contact_law=cfg.contact_law, damping=cfg.damping, height=h0,
                 restitution=es.tolist(), rebound_height=hh[:k].tolist(), rebound_ratio=(hh[:k] / h0).tolist(),
-                expected=(es ** 2).tolist(), d_rebound_d_e_autodiff=ad.tolist(), d_rebound_d_e_fd=fd.tolist(),
+                expected=oracle.tolist(), e_squared=(es ** 2).tolist(), d_rebound_d_e_autodiff=ad.tolist(), d_rebound_d_e_fd=fd.tolist(),
                 d_rebound_d_e_exact=exact.tolist(), ad_rel_error=(np.abs(ad / exact - 1.0)).tolist(),
                 ad_bias=float(np.mean(ad / exact)), ad_over_fd=(ad / fd).tolist(), fd_step=h, in_flight_at_end=flying,
                 flags=int(np.bitwise_or.reduce(np.asarray(flags))), n_members=n, n_steps=setup.n_steps,
