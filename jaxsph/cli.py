@@ -169,6 +169,13 @@ def cmd_validate(args):
         from jaxsph.dem.validate import validate_dem_impact
         return validate_dem_impact(overrides=overrides)
     cases["dem_impact"] = dem_impact
+
+    def dem_chung_ooi(overrides=None, progress=False):
+        if overrides:
+            raise ConfigError("--set: dem_chung_ooi takes no settings (each test uses its published values)")
+        from jaxsph.dem_chung_ooi import validate_dem_chung_ooi
+        return validate_dem_chung_ooi()
+    cases["dem_chung_ooi"] = dem_chung_ooi
     ov = _overrides(args)
     if args.case == "all":
         if ov:

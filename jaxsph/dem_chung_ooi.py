@@ -1,0 +1,271 @@
+"""Chung & Ooi (2011) DEM benchmark tests as one validation: ``validate_dem_chung_ooi()``.
+
+Chung, Y. C. & Ooi, J. Y. (2011), Benchmark tests for verifying discrete element modelling codes at particle
+impact level, Granular Matter 13, 643-656.  Every oblique test is one vmapped batch over its angles, speeds or
+spins (3-D, Hertz normal law with calibrated damping, Hertz-Mindlin tangential law, no gravity; the "rigid" wall
+has 1000 x the sphere's Young's modulus and the sphere's Poisson ratio, as in ``scenes.dem_impact``).
+
+- Tests 1-3 (normal impacts): ``validate_dem_impact`` for tests 1, 2 and 3 (peak overlap, peak force, contact
+  time against Hertz; the measured restitution for e = 0.2 ... 0.98), each one vmapped batch.
+- Tests 4-6 (sphere on a wall) and 8 (two spheres of different size), in gross sliding: the rigid-body limit
+  (sliding throughout the contact), with J_n the normal impulse (from the measured normal rebound, so the check
+  isolates the tangential law): J_t = mu J_n, v_t' = v_t - mu J_n / m, omega' = omega + R mu J_n / I
+  (I = 2/5 m R^2), within 1 %.  The error is the largest relative error of v_t' and of the spin change.
+- Test 7 (two equal spheres, constant normal speed, varying spin) in gross sliding: the same limit for a pair,
+  both spheres.
+
+Material values: test 4 alumina (E = 3.8e11 Pa, nu = 0.23, rho = 4000 kg/m^3, R = 2.5 mm, |v| = 3.9 m/s, e = 0.98,
+mu = 0.092; Chung & Ooi table 4, as used by the Yade implementation of the tests); tests 5 and 6 steel (E =
+2.08e11 Pa, nu = 0.3, rho = 7850 kg/m^3) at v_n = 5 m/s, e = 1, mu = 0.3 (the values of the PySPH implementation of
+test 5; the normalised results of a Hertz-Mindlin contact depend on nu, e and mu only, not on R or E); tests 7 and
+8 glass (E = 4.8e10 Pa, nu = 0.2, rho = 2800 kg/m^3, R = 10 mm; test 8 with a 5 mm partner) at v_n = 0.2 m/s,
+e = 0.5, mu = 0.35 (stated here, not taken from the paper's table).  The no-slip regime (the Mindlin-model curves
+of the paper's figures) is not compared: those curves are not tabulated here.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import neighbors as nb
+from jaxsph.dem import contact as cl
+from jaxsph.dem import step as ds
+from jaxsph.dem import walls as wl
+from jaxsph.run import rollout
+
+TOLERANCE_SLIDING = 0.01
+MATERIALS = {
+    "alumina": dict(youngs=3.8e11, poisson=0.23, density=4000.0),
+    "steel": dict(youngs=2.08e11, poisson=0.3, density=7850.0),
+    "glass": dict(youngs=4.8e10, poisson=0.2, density=2800.0),
+}
+
+
+def _x64(fn):
+    def wrapped(*a, **k):
+        with jax.enable_x64(True):
+            return fn(*a, **k)
+    wrapped.__doc__ = fn.__doc__
+    return wrapped
+
+
+def _params(mat, e, mu, dt):
+    p = ds.DEMParams(dt=dt, g=0.0, density=mat["density"], youngs=mat["youngs"], poisson=mat["poisson"],
+                     wall_youngs=1000.0 * mat["youngs"], wall_poisson=mat["poisson"], restitution=e,
+                     wall_restitution=e, friction=mu, wall_friction=mu, dt_max=1.0)
+    return ds.DEMParams(*(jnp.asarray(x, jnp.float64) for x in p))
+
+
+def _run_batch(model, p, s0, consts, n_steps):
+    """One vmapped jit over the members of ``s0`` (leading axis); they share the start positions."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        nb1 = nb.allocate(nb.make(model.spec), s0.pos[0], model.spec, extra_capacity=8)
+    b = s0.pos.shape[0]
+    nbrs = jax.tree_util.tree_map(lambda x: jnp.stack([x] * b), nb1)
+    st, _, health, _ = jax.jit(jax.vmap(lambda s, n: rollout(model, p, s, consts, n, n_steps)))(s0, nbrs)
+    if np.any(np.asarray(health.flags) != 0):
+        raise RuntimeError(f"dem_chung_ooi: a member raised flags {np.asarray(health.flags).tolist()}")
+    return jax.device_get(st)
+
+
+def sphere_wall(mat, R, e, mu, vn, vt, w0, dt_factor=0.02):
+    """Final (v_n', v_t', omega_y') of spheres hitting the floor z = 0 at normal speed vn, tangential speed vt
+    (+x) and spin w0 about +y (arrays, one member each)."""
+    vn, vt, w0 = (np.broadcast_to(np.asarray(x, float), np.broadcast(vn, vt, w0).shape) for x in (vn, vt, w0))
+    m = mat["density"] * 4.0 / 3.0 * math.pi * R ** 3
+    es = cl.e_star(mat["youngs"], mat["poisson"], 1000.0 * mat["youngs"], mat["poisson"])
+    tc = cl.hertz_oracle(es, R, m, float(np.min(vn)))[2]
+    dt = dt_factor * tc
+    gap = 2.5 * float(np.max(vn)) * dt
+    ph = ds.DEMPhysics(dim=3, contact_law="hertz", friction=True, gravity=False, walls=(wl.floor(3, 2 * R),))
+    spec = nb.NeighborSpec(box=(8 * R,) * 3, cutoff=2 * R, skin=0.5 * R)
+    model = ds.make_model(ph, spec)
+    b = len(vn)
+    pos = np.tile([4 * R, 4 * R, 3 * R + gap], (b, 1, 1))
+    vel = np.zeros((b, 1, 3))
+    vel[:, 0, 0], vel[:, 0, 2] = vt, -vn
+    s1 = ds.initial_state(ph, pos[0], vel[0], dtype=jnp.float64, g=0.0)
+    s0 = jax.tree_util.tree_map(lambda x: jnp.stack([x] * b), s1)
+    om = np.zeros((b, 1, 3))
+    om[:, 0, 1] = w0
+    s0 = s0._replace(vel=jnp.asarray(vel), omega=jnp.asarray(om))
+    c = ds.Consts(jnp.full((1,), R), jnp.zeros(1, bool))
+    n = int(math.ceil((gap / float(np.min(vn)) + 3.0 * tc) / dt))
+    st = _run_batch(model, _params(mat, e, mu, dt), s0, c, n)
+    return np.asarray(st.vel[:, 0, 2]), np.asarray(st.vel[:, 0, 0]), np.asarray(st.omega[:, 0, 1]), m
+
+
+def sliding_error_wall(vn, vt, w0, vn1, vt1, w1, mu, R):
+    """Largest relative error of v_t' and of the spin change against the rigid-body gross-sliding limit (the
+    contact point slides along +x: v_t + omega R > 0, friction along -x)."""
+    jn = vn1 + vn  # J_n / m
+    vt_ref = vt - mu * jn
+    dw_ref = 2.5 * mu * jn / R  # +y spin from a -x force at the bottom point
+    return float(max(np.max(np.abs(vt1 / vt_ref - 1.0)), np.max(np.abs((w1 - w0) / dw_ref - 1.0))))
+
+
+def two_spheres(mat, R1, R2, e, mu, vn, vt, w1, w2, dt_factor=0.02):
+    """Two spheres approaching along z at relative normal speed vn (sphere 1 below moving up, sphere 2 above
+    at rest), sphere 1 with tangential speed vt (+x) and spins w1, w2 about +y.  Returns final velocities (B, 2, 3),
+    spins (B, 2, 3) and masses."""
+    vn, vt, w1, w2 = (np.broadcast_to(np.asarray(x, float), np.broadcast(vn, vt, w1, w2).shape)
+                      for x in (vn, vt, w1, w2))
+    m1, m2 = (mat["density"] * 4.0 / 3.0 * math.pi * r ** 3 for r in (R1, R2))
+    es = cl.e_star(mat["youngs"], mat["poisson"], mat["youngs"], mat["poisson"])
+    tc = cl.hertz_oracle(es, R1 * R2 / (R1 + R2), m1 * m2 / (m1 + m2), float(np.min(vn)))[2]
+    dt = dt_factor * tc
+    gap = 2.5 * float(np.max(vn)) * dt
+    side = 6 * (R1 + R2)
+    ph = ds.DEMPhysics(dim=3, contact_law="hertz", friction=True, gravity=False)
+    spec = nb.NeighborSpec(box=(side,) * 3, cutoff=2 * max(R1, R2), skin=0.5 * min(R1, R2))
+    model = ds.make_model(ph, spec)
+    b = len(vn)
+    pos = np.array([[side / 2, side / 2, side / 2 - R1], [side / 2, side / 2, side / 2 + R2 + gap]])
+    vel = np.zeros((b, 2, 3))
+    vel[:, 0, 0], vel[:, 0, 2] = vt, vn
+    s1 = ds.initial_state(ph, pos, vel[0], dtype=jnp.float64, g=0.0)
+    s0 = jax.tree_util.tree_map(lambda x: jnp.stack([x] * b), s1)
+    om = np.zeros((b, 2, 3))
+    om[:, 0, 1], om[:, 1, 1] = w1, w2
+    s0 = s0._replace(vel=jnp.asarray(vel), omega=jnp.asarray(om))
+    c = ds.Consts(jnp.asarray([R1, R2]), jnp.zeros(2, bool))
+    n = int(math.ceil((gap / float(np.min(vn)) + 3.0 * tc) / dt))
+    st = _run_batch(model, _params(mat, e, mu, dt), s0, c, n)
+    return np.asarray(st.vel), np.asarray(st.omega), (m1, m2)
+
+
+def sliding_error_pair(vel0, w0, vel1, w1, masses, radii, mu):
+    """Rigid-body gross sliding of a pair (sphere 1 below, normal +z from 1 to 2): J_n = m1 (v1z - v1z'), the
+    tangential impulse mu J_n opposes the contact point's slip; both spheres' v_x' and spin change."""
+    m1, m2 = masses
+    r1, r2 = radii
+    jn = m1 * (vel0[:, 0, 2] - vel1[:, 0, 2])
+    slip = (vel0[:, 0, 0] + r1 * w0[:, 0]) - (vel0[:, 1, 0] - r2 * w0[:, 1])  # contact point of 1 minus of 2, x
+    jt = -np.sign(slip) * mu * jn  # on sphere 1 along x (on 2: -jt)
+    ref = [vel0[:, 0, 0] + jt / m1, vel0[:, 1, 0] - jt / m2]
+    dw = [jt * r1 / (0.4 * m1 * r1 ** 2), jt * r2 / (0.4 * m2 * r2 ** 2)]  # torque r x f: both spin the same way
+    got = [vel1[:, 0, 0], vel1[:, 1, 0]]
+    gw = [w1[:, 0] - w0[:, 0], w1[:, 1] - w0[:, 1]]
+    err = 0.0
+    for k in range(2):
+        err = max(err, float(np.max(np.abs(got[k] - ref[k]) / np.abs(ref[k]).clip(min=abs(jt).max() / masses[k]))))
+        err = max(err, float(np.max(np.abs(gw[k] / dw[k] - 1.0))))
+    return err
+
+
+def _case(case, quantity, error, tolerance, **extra):
+    return dict(case=case, quantity=quantity, error=float(error), tolerance=float(tolerance),
+                passed=bool(error < tolerance), **extra)
+
+
+@_x64
+def test4(angles_deg=(40.0, 50.0, 60.0, 70.0, 80.0)):
+    """Constant resultant speed 3.9 m/s at incident angles from the normal; gross sliding above
+    tan(theta) = 7/2 mu (1 + e) (32.5 deg)."""
+    mat, R, e, mu, v = MATERIALS["alumina"], 2.5e-3, 0.98, 0.092, 3.9
+    th = np.radians(np.asarray(angles_deg))
+    vn, vt = v * np.cos(th), v * np.sin(th)
+    vn1, vt1, w1, _ = sphere_wall(mat, R, e, mu, vn, vt, 0.0)
+    err = sliding_error_wall(vn, vt, 0.0, vn1, vt1, w1, mu, R)
+    return _case("chung_ooi_4", "v_t', omega' vs the rigid-body sliding limit (angles "
+                 f"{list(angles_deg)} deg)", err, TOLERANCE_SLIDING,
+                 tangential_restitution=(vt1 / vt).tolist(),
+                 tangential_restitution_rigid=(1.0 - mu * (1.0 + vn1 / vn) / np.tan(th)).tolist())
+
+
+@_x64
+def test5(psi=(8.0, 10.0, 14.0, 20.0)):
+    """Constant normal speed 5 m/s, tangential speeds psi mu v_n (gross sliding for psi > 7/2 (1 + e) = 7)."""
+    mat, R, e, mu, vn = MATERIALS["steel"], 0.01, 1.0, 0.3, 5.0
+    vt = np.asarray(psi) * mu * vn
+    vn1, vt1, w1, _ = sphere_wall(mat, R, e, mu, vn, vt, 0.0)
+    err = sliding_error_wall(vn, vt, 0.0, vn1, vt1, w1, mu, R)
+    return _case("chung_ooi_5", f"v_t', omega' vs the rigid-body sliding limit (psi = v_t/(mu v_n) = {list(psi)})",
+                 err, TOLERANCE_SLIDING, recoil_psi=(vt1 / (mu * vn1)).tolist(),
+                 spin_normalised=(R * w1 / (mu * vn)).tolist())
+
+
+@_x64
+def test6(spin_ratio=(8.0, 10.0, 14.0, 20.0)):
+    """Constant normal speed 5 m/s, no tangential speed, spin of magnitude ratio mu v_n / R (the bottom point slides
+    along +x at R |omega0|, which the contact slows by 7/2 mu J_n / m: gross sliding for ratio > 7/2 (1 + e) = 7)."""
+    mat, R, e, mu, vn = MATERIALS["steel"], 0.01, 1.0, 0.3, 5.0
+    w0 = -np.asarray(spin_ratio) * mu * vn / R  # negative: bottom point moves along +x (v_c = omega x r)
+    vn1, vt1, w1, _ = sphere_wall(mat, R, e, mu, vn, 0.0, w0)
+    jn = vn1 + vn
+    vt_ref = -mu * jn  # friction along -x
+    dw_ref = 2.5 * mu * jn / R
+    err = float(max(np.max(np.abs(vt1 / vt_ref - 1.0)), np.max(np.abs((w1 - w0) / dw_ref - 1.0))))
+    return _case("chung_ooi_6", f"v_t', omega' vs the rigid-body sliding limit (R omega0/(mu v_n) = {list(spin_ratio)})",
+                 err, TOLERANCE_SLIDING)
+
+
+@_x64
+def test7(spin_ratio=(10.0, 14.0, 20.0)):
+    """Two equal glass spheres, relative normal speed 0.2 m/s, sphere 1 spinning (R omega/(mu v_n) = ratio), gross
+    sliding."""
+    mat, R, e, mu, vn = MATERIALS["glass"], 0.01, 0.5, 0.35, 0.2
+    w1 = np.asarray(spin_ratio) * mu * vn / R
+    vel1, om1, masses = two_spheres(mat, R, R, e, mu, vn, 0.0, w1, 0.0)
+    vel0 = np.zeros_like(vel1)
+    vel0[:, 0, 2] = vn
+    w0 = np.stack([w1, np.zeros_like(w1)], 1)
+    err = sliding_error_pair(vel0, w0, vel1, om1[:, :, 1], masses, (R, R), mu)
+    return _case("chung_ooi_7", f"both spheres' v_t', omega' vs the rigid-body sliding limit (R omega/(mu v_n) = "
+                 f"{list(spin_ratio)})", err, TOLERANCE_SLIDING)
+
+
+@_x64
+def test8(psi=(8.0, 10.0, 12.0)):
+    """Glass spheres R = 10 mm and 5 mm, relative normal speed 0.2 m/s, tangential speed psi mu v_n of the larger
+    one, gross sliding (psi > 7/2 (1 + e) = 5.25).  The spheres move sideways by v_t t_c during the contact, which
+    turns the contact normal by about v_t t_c / (R1 + R2) (0.4 % at psi = 10): the fixed-normal rigid-body limit is
+    then off by about that angle over mu, 0.3-0.5 % here."""
+    mat, R1, R2, e, mu, vn = MATERIALS["glass"], 0.01, 0.005, 0.5, 0.35, 0.2
+    vt = np.asarray(psi) * mu * vn
+    vel1, om1, masses = two_spheres(mat, R1, R2, e, mu, vn, vt, 0.0, 0.0)
+    vel0 = np.zeros_like(vel1)
+    vel0[:, 0, 2], vel0[:, 0, 0] = vn, vt
+    err = sliding_error_pair(vel0, np.zeros((len(vt), 2)), vel1, om1[:, :, 1], masses, (R1, R2), mu)
+    return _case("chung_ooi_8", f"both spheres' v_t', omega' vs the rigid-body sliding limit (psi = {list(psi)})",
+                 err, TOLERANCE_SLIDING)
+
+
+# the second material of each normal test (Chung & Ooi table 1-3; the values of the Yade implementation)
+SECOND_MATERIAL = {1: ("limestone", dict(youngs_modulus="2e10", poisson="0.25", density="2500")),
+                   2: ("magnesium alloy", dict(youngs_modulus="4e10", poisson="0.35", density="1800")),
+                   3: ("cast iron", dict(youngs_modulus="1e11", poisson="0.25", density="7000"))}
+FIRST_MATERIAL = {1: "glass", 2: "aluminium alloy", 3: "alumina"}
+
+
+def normal_tests(tests=(1, 2, 3)):
+    """Tests 1-3 for both materials each defines, simulated (``validate_dem_impact``: one vmapped batch of six
+    restitutions per material); the entry's error is the largest error / tolerance over both."""
+    from jaxsph.dem.validate import validate_dem_impact
+    out = []
+    for t in tests:
+        worst, per = 0.0, {}
+        for name, ov in ((FIRST_MATERIAL[t], {}), SECOND_MATERIAL[t]):
+            r = validate_dem_impact(overrides={"test": str(t), **ov})
+            score = max(r["delta_max"]["rel_error"] / 0.01, r["force_max"]["rel_error"] / 0.01,
+                        r["contact_time"]["rel_error"] / 0.02, max(x["rel_error"] for x in r["restitution"]) / 0.01)
+            per[name] = score
+            worst = max(worst, score)
+        out.append(_case(f"chung_ooi_{t}", "largest error / tolerance of delta_max (1 %), F_max (1 %), t_c (2 %) "
+                         "against Hertz and the restitution (1 %), both materials", worst, 1.0, per_material=per))
+    return out
+
+
+def validate_dem_chung_ooi(normal: bool = True, progress: bool = False) -> dict:
+    """{"cases": [{"case", "quantity", "error", "tolerance", "passed"}, ...], "passed"}: tests 1-3 (``normal``)
+    and 4-8 (see the module doc)."""
+    cases = normal_tests() if normal else []
+    for fn in (test4, test5, test6, test7, test8):
+        cases.append(fn())
+    return {"case": "dem_chung_ooi", "cases": cases, "passed": all(c["passed"] for c in cases)}
