@@ -25,6 +25,7 @@ of the paper's figures) is not compared: those curves are not tabulated here.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 
@@ -47,10 +48,11 @@ MATERIALS = {
 
 
 def _x64(fn):
+    """Run ``fn`` in float64 (a context, never a global switch)."""
+    @functools.wraps(fn)
     def wrapped(*a, **k):
         with jax.enable_x64(True):
             return fn(*a, **k)
-    wrapped.__doc__ = fn.__doc__
     return wrapped
 
 

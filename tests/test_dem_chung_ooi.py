@@ -6,7 +6,7 @@ import pytest
 from jaxsph import dem_chung_ooi as co
 
 
-@pytest.mark.parametrize("fn", [co.test4, co.test5, co.test6])
+@pytest.mark.parametrize("fn", [co.test4, co.test5, co.test6], ids=["test4", "test5", "test6"])
 def test_sphere_on_a_wall_sliding_limit_is_exact(fn):
     """The Coulomb cap holds at every step in contact, so v_t' and the spin change equal the rigid-body limit
     mu J_n to rounding (measured <= 2e-15), far inside the 1 % tolerance; test 4 also reports the tangential
@@ -17,7 +17,7 @@ def test_sphere_on_a_wall_sliding_limit_is_exact(fn):
         assert abs(got / ref - 1) < 1e-9
 
 
-@pytest.mark.parametrize("fn", [co.test7, co.test8])
+@pytest.mark.parametrize("fn", [co.test7, co.test8], ids=["test7", "test8"])
 def test_two_spheres_sliding_limit(fn):
     """Pairs: within 1 % (measured 1.9e-4 for test 7; test 8 is limited by the contact normal turning as the
     spheres slide past each other, 0.3-0.5 %)."""
