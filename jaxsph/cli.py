@@ -36,6 +36,7 @@ from jaxsph.io.restart import read_restart
 from jaxsph.run import RunDir, simulate
 from jaxsph.run.rundir import RESTART_FILE
 from jaxsph.scenes.common import frame_fields
+from jaxsph.apps.dem_chung_ooi import validate_dem_chung_ooi
 
 SPH_SCENES = ("hydrostatic", "dam_break", "poiseuille", "waterfall")
 DEM_SCENES = ("dem_impact", "dem_bounce", "dem_pile")
@@ -171,6 +172,12 @@ def cmd_validate(args):
     def dem_impact(overrides=None, progress=False):
         return validate_dem_impact(overrides=overrides)
     cases["dem_impact"] = dem_impact
+
+    def dem_chung_ooi(overrides=None, progress=False):
+        if overrides:
+            raise ConfigError("--set: dem_chung_ooi takes no settings (each test uses its published values)")
+        return validate_dem_chung_ooi()
+    cases["dem_chung_ooi"] = dem_chung_ooi
     ov = _overrides(args)
     if args.case == "all":
         if ov:
@@ -210,8 +217,8 @@ def cmd_sweep(args):
                                progress=not args.json, autodiff=not args.no_autodiff, method=args.batching)
     if args.scene == "dem_bounce":
         es = _floats("restitution", "0.1,0.3,0.5,0.7,0.9" if args.restitution is None else args.restitution)
-        if any(e > 1 for e in es):
-            raise ConfigError(f"--restitution: values must be in (0, 1], got {args.restitution!r}")
+        if any(not 0.01 <= e <= 1 for e in es):
+            raise ConfigError(f"--restitution: values must be in [0.01, 1], got {args.restitution!r}")
         return sweep_dem_bounce(es, ov)
     raise ConfigError(f"scene: unknown '{args.scene}' for sweep, allowed: waterfall, dem_bounce")
 

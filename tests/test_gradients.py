@@ -124,17 +124,17 @@ def test_per_step_checkpointing_does_not_recompute_the_neighbour_update(problem)
     jaxpr = jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr
     assert _count_in_scans(jaxpr, "sort", reverse=False) >= 1
     assert _count_in_scans(jaxpr, "sort", reverse=True) == 0
-    import jaxsph.run as R
+    import jaxsph.run.pure as R
 
-    def whole_step_remat(model, params, consts, observe_, fatal, compact=False):  # the layout before
-        return jax.checkpoint(R._body(model, params, consts, observe_, fatal, compact=compact), prevent_cse=False)
+    def whole_step_remat(model, params, consts, observe_, fatal, compact=False):  # the whole step rematerialised
+        return jax.checkpoint(R.body_fn(model, params, consts, observe_, fatal, compact=compact), prevent_cse=False)
 
-    remat_body, R._remat_body = R._remat_body, whole_step_remat
+    remat_body, R.remat_body_fn = R.remat_body_fn, whole_step_remat
     try:
         jaxpr = jax.make_jaxpr(jax.value_and_grad(loss))(th).jaxpr
         assert _count_in_scans(jaxpr, "sort", reverse=True) >= 1
     finally:
-        R._remat_body = remat_body
+        R.remat_body_fn = remat_body
 
 
 def test_grad_of_vmap_equals_vmap_of_grad(problem):

@@ -4,18 +4,31 @@
 generic runner (``jaxsph.run``).  ``physics`` (``DEMPhysics``) is the static, hashable description of which terms
 exist; every number is in the traced ``DEMParams`` so vmap / grad over e.g. the restitution need no rebuild.
 Terms the physics does not declare are never traced: without friction there is no tangential force, no
-rotation, and the state carries no tangential history (``omega``, ``alpha``, ``hist``, ``hist_j``, ``whist`` are
-None).
+rotation, and the state carries no tangential history (``omega``, ``alpha``, ``hist``, ``hist_j``, ``whist``,
+``n_contacts`` are None); without ``rolling`` no rolling torque.  With friction the tangential law is Hertz-Mindlin
+no-slip by default (``tangential="mindlin"``, ``contact.mindlin_force``) or the spring k_t = kt_ratio x normal
+stiffness (``"linear_ratio"``, ``contact.tangential_force``).
 
-Velocity Verlet (kick-drift-kick, one force evaluation per step), with the damping evaluated at the half-step
-velocity: v' = v_n + dt/2 a_n, x_{n+1} = x_n + dt v', a_{n+1} = F(x_{n+1}, v')/m, v_{n+1} = v' + dt/2 a_{n+1}
-(the same for omega with torques).  ``state.acc`` is the acceleration at ``state.pos``; scenes start without
-contacts so a_0 = g.
+Velocity Verlet (kick-drift-kick, one force evaluation per step) with the velocity-dependent forces (damping,
+the direction of sliding friction and rolling resistance) evaluated at a predicted end-of-step velocity:
+v' = v_n + dt/2 a_n, x_{n+1} = x_n + dt v', v~ = v_n + dt a_n, a_{n+1} = F(x_{n+1}, v~)/m,
+v_{n+1} = v' + dt/2 a_{n+1} (the same for omega with torques).  This is the modified velocity Verlet of Groot &
+Warren (1997, J. Chem. Phys. 107, 4423) with lambda = 1: v~ is v_{n+1} to O(dt^2), where the half-step velocity v'
+(lambda = 1/2) lags it by dt/2 a, a first-order error in the dissipated energy that grows as the restitution falls
+(a Hertz bounce at e = 0.1 and dt = t_c/50: rebound height -11 % with v', -3.1 % with v~ against the exact
+solution of the same contact law).  The tangential springs advance by the contact point's displacement over the
+step, dt times the half-step relative velocity.  ``state.acc`` is the acceleration at ``state.pos``; scenes start
+without contacts so a_0 = g.
 
 Tangential history (Cundall-Strack) is kept in a per-particle contact table of ``max_contacts`` slots keyed by the
 partner's id (``hist_j``), independent of the neighbour list's slot order and capacity, so it survives
 rebuilds and regrowth: each step the table is matched against the current neighbour ids, advanced, and
-re-compacted to the contacts now active.  Wall histories are (N, walls, dim) arrays.
+re-compacted to the contacts now active.  A particle with more contacts than slots would lose the history of the
+extra ones: ``n_contacts`` records the count and ``check`` raises ``Flag.CONTACT_OVERFLOW``.  Wall histories are
+(N, walls, dim) arrays.
+
+``check`` raises ``Flag.TIME_STEP`` when dt > ``dt_max`` or when a contact the particles can make at their current
+speeds would last fewer than ``min_contact_steps`` steps (``contact_steps``).
 """
 
 from __future__ import annotations
@@ -42,10 +55,14 @@ def _traced(name):
 
 
 class DEMPhysics(NamedTuple):
-    """Static description.  ``contact_law``: hertz | linear | impulse; ``damping``: calibrated | formula."""
+    """Static description.  ``contact_law``: hertz | linear | impulse; ``damping``: calibrated | formula;
+    ``tangential`` (with friction): mindlin (Hertz-Mindlin no-slip, S_t = 8 G* sqrt(R* delta), damped like the normal
+    law; needs contact_law=hertz) | linear_ratio (k_t = kt_ratio x normal stiffness, damping ratio
+    ``tangential_damping``); ``rolling``: constant rolling-resistance torque (Ai et al. 2011 model A), off unless set."""
     dim: int = 3
     contact_law: str = "hertz"
     friction: bool = False
+    tangential: str = "mindlin"
     damping: str = "calibrated"
     walls: tuple = ()  # tuple of walls.Plane
     gravity: bool = True
@@ -67,9 +84,10 @@ class DEMParams(NamedTuple):
     friction: float = 0.0
     wall_friction: float = 0.0
     stiffness: float = 1e5  # linear law spring constant k (N/m)
-    kt_ratio: float = 2.0 / 7.0  # tangential / normal stiffness
-    tangential_damping: float = 0.0  # gamma_t = 2 tangential_damping sqrt(m* k_t)
+    kt_ratio: float = 2.0 / 7.0  # tangential / normal stiffness (tangential="linear_ratio")
+    tangential_damping: float = 0.0  # gamma_t = 2 tangential_damping sqrt(m* k_t) (tangential="linear_ratio")
     dt_max: float = 1.0  # the refused-above time step (flag TIME_STEP when dt > dt_max)
+    min_contact_steps: float = 10.0  # flag TIME_STEP when a contact at the current speeds lasts fewer steps
     rolling_friction: float = 0.0  # rolling resistance torque mu_r R* F_n against the relative rotation
 
 
@@ -82,6 +100,7 @@ class State(NamedTuple):
     hist: Optional[jax.Array] = None  # (N, C, dim) tangential spring displacement per stored contact (m)
     hist_j: Optional[jax.Array] = None  # (N, C) partner id of each stored contact (N: empty)
     whist: Optional[jax.Array] = None  # (N, W, dim) wall tangential springs
+    n_contacts: Optional[jax.Array] = None  # (N,) int32 particle contacts at this step (> max_contacts: overflow)
 
 
 class Consts(NamedTuple):
@@ -133,7 +152,7 @@ def initial_state(physics: DEMPhysics, pos, vel, n_walls=None, dtype=jnp.float32
         c = physics.max_contacts
         st = st._replace(omega=jnp.zeros((n, n_rot(dim)), dtype), alpha=jnp.zeros((n, n_rot(dim)), dtype),
                          hist=jnp.zeros((n, c, dim), dtype), hist_j=jnp.full((n, c), n, jnp.int32),
-                         whist=jnp.zeros((n, len(physics.walls), dim), dtype))
+                         whist=jnp.zeros((n, len(physics.walls), dim), dtype), n_contacts=jnp.zeros((n,), jnp.int32))
     return st
 
 
@@ -177,7 +196,12 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         raise ConfigError(f"contact_law: unknown '{law}', allowed: hertz, linear, impulse")
     if law == "impulse" and ph.friction:
         raise ConfigError("friction: the impulse contact law is frictionless (set friction=0 or contact_law=hertz)")
+    if ph.tangential not in ("mindlin", "linear_ratio"):
+        raise ConfigError(f"tangential: unknown '{ph.tangential}', allowed: mindlin, linear_ratio")
+    if ph.friction and ph.tangential == "mindlin" and law != "hertz":
+        raise ConfigError(f"tangential: mindlin needs contact_law=hertz (got {law}); use tangential=linear_ratio")
     rot = ph.friction
+    mindlin = ph.tangential == "mindlin"
     disp = displacement_fn(spec)
     _, shift = space.periodic(jnp.asarray(spec.box)) if spec.periodic else space.free()
     planes = ph.walls
@@ -202,8 +226,14 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         rstar = r_i * r_j / (r_i + r_j)
         return pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv
 
-    def forces(pos, vel, omega, hist, hist_j, whist, nbrs, p: DEMParams, c: Consts):
-        """Contact force (N, dim), torque, and the new histories."""
+    def forces(pos, vel, omega, hist, hist_j, whist, nbrs, p: DEMParams, c: Consts, vel_half=None, omega_half=None):
+        """Contact force (N, dim), torque, the new histories and the number of particle contacts per particle
+        (friction only; more than ``max_contacts`` of them cannot all keep their history: ``check`` flags it).
+
+        ``vel``, ``omega``: the velocities of the velocity-dependent forces; ``vel_half``, ``omega_half`` (default:
+        the same) those whose dt multiple is the step's displacement (the tangential spring increments)."""
+        vel_half = vel if vel_half is None else vel_half
+        omega_half = omega if omega_half is None else omega_half
         pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, m, inv = pair_geometry(pos, vel, p, c, nbrs)
         estar = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
         damp = cl.damping(spring_law, p.restitution, ph.damping)
@@ -211,18 +241,28 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         fn, kn = cl.normal_force(spring_law, delta, ddot, estar, rstar, mstar, p.stiffness, damp)
         fn = jnp.where(contact, fn, 0.0)
         force = jnp.sum(fn[..., None] * n, axis=1)
-        torque = None
+        torque = n_contacts = None
         if rot:
             _traced("tangential")
             w_j = gather_j(omega, pairs)
-            vc = vrel - cross_w(r_i[..., None] * omega[:, None, :] + r_j[..., None] * w_j, n)
-            vt = vc - jnp.sum(vc * n, -1, keepdims=True) * n
+
+            def tangential_velocity(v, w, v_j, w_j):
+                vc = v[:, None, :] - v_j - cross_w(r_i[..., None] * w[:, None, :] + r_j[..., None] * w_j, n)
+                return vc - jnp.sum(vc * n, -1, keepdims=True) * n
+            vt = tangential_velocity(vel, omega, gather_j(vel, pairs), w_j)
+            dxi = p.dt * tangential_velocity(vel_half, omega_half, *gather_j((vel_half, omega_half), pairs))
             h_old = _lookup(hist, hist_j, nbrs.idx)
-            ft, h_new = cl.tangential_force(h_old, vt, n, fn, kn, contact, p.friction, p.kt_ratio,
-                                            p.tangential_damping, mstar, p.dt)
+            if mindlin:
+                gs = cl.g_star(p.youngs, p.poisson, p.youngs, p.poisson)
+                ft, h_new = cl.mindlin_force(h_old, dxi, vt, n, fn, delta, gs, rstar, mstar, damp, contact,
+                                             p.friction)
+            else:
+                ft, h_new = cl.tangential_force(h_old, vt, n, fn, kn, contact, p.friction, p.kt_ratio,
+                                                p.tangential_damping, mstar, p.dt, dxi)
             force = force + jnp.sum(ft, axis=1)
             torque = jnp.sum(cross_r(-r_i[..., None] * n, ft), axis=1)
             hist, hist_j = _store(h_new, nbrs.idx, contact, ph.max_contacts)
+            n_contacts = jnp.sum(contact, axis=1, dtype=jnp.int32)
             if ph.rolling:
                 _traced("rolling")
                 torque = torque + jnp.sum(_rolling(omega[:, None, :] - w_j, fn, rstar, mstar, p), axis=1)
@@ -241,10 +281,18 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             fw = jnp.where(cw, fw, 0.0)
             force = force + jnp.sum(fw[..., None] * nwb, axis=1)
             if rot:
-                vcw = vw - cross_w(rw[..., None] * omega[:, None, :], nwb)
-                vtw = vcw - jnp.sum(vcw * nwb, -1, keepdims=True) * nwb
-                ftw, whist = cl.tangential_force(whist, vtw, nwb, fw, kw, cw, p.wall_friction, p.kt_ratio,
-                                                 p.tangential_damping, mw, p.dt)
+                def wall_tangential_velocity(v, w):
+                    vcw = jnp.broadcast_to(v[:, None, :], nwb.shape) - cross_w(rw[..., None] * w[:, None, :], nwb)
+                    return vcw - jnp.sum(vcw * nwb, -1, keepdims=True) * nwb
+                vtw = wall_tangential_velocity(vel, omega)
+                dxw = p.dt * wall_tangential_velocity(vel_half, omega_half)
+                if mindlin:
+                    gw = cl.g_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
+                    ftw, whist = cl.mindlin_force(whist, dxw, vtw, nwb, fw, dw, gw, rw, mw, dampw, cw,
+                                                  p.wall_friction)
+                else:
+                    ftw, whist = cl.tangential_force(whist, vtw, nwb, fw, kw, cw, p.wall_friction, p.kt_ratio,
+                                                     p.tangential_damping, mw, p.dt, dxw)
                 force = force + jnp.sum(ftw, axis=1)
                 torque = torque + jnp.sum(cross_r(-rw[..., None] * nwb, ftw), axis=1)
                 if ph.rolling:
@@ -252,7 +300,7 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
                     torque = torque + jnp.sum(_rolling(wi, fw, rw, mw, p), axis=1)
         if law == "impulse":
             force = jnp.zeros_like(force)
-        return force, torque, hist, hist_j, whist
+        return force, torque, hist, hist_j, whist, n_contacts
 
     def impulses(pos, vel, p, c, nbrs):
         """The impulse form (000): approaching contacts get v_n -> -e v_n (pairs summed, Jacobi-style)."""
@@ -276,7 +324,10 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         vh = s.vel + 0.5 * dt * s.acc
         pos = jnp.where(free, shift(s.pos, dt * vh), s.pos)
         wh = s.omega + 0.5 * dt * s.alpha if rot else None
-        force, torque, hist, hist_j, whist = forces(pos, vh, wh, s.hist, s.hist_j, s.whist, nbrs, p, c)
+        vp = s.vel + dt * s.acc  # predicted v_{n+1} for the velocity-dependent forces
+        wp = s.omega + dt * s.alpha if rot else None
+        force, torque, hist, hist_j, whist, n_contacts = forces(pos, vp, wp, s.hist, s.hist_j, s.whist, nbrs, p, c,
+                                                                vh, wh)
         m, inv = props(p, c)
         acc = force * inv[:, None]
         if ph.gravity:
@@ -290,9 +341,38 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         inertia = 0.4 * m * c.radius ** 2
         alpha = jnp.where(free, torque / inertia[:, None], 0.0)
         omega = wh + 0.5 * dt * alpha
-        return State(pos, vel, acc, omega, alpha, hist, hist_j, whist)
+        return State(pos, vel, acc, omega, alpha, hist, hist_j, whist, n_contacts)
 
     box = jnp.asarray(spec.box)
+
+    def contact_steps(s: State, p: DEMParams, c: Consts):
+        """Steps per contact t_c / dt (N,) of the shortest contact each particle can make at the current speeds.
+
+        Hertz (Chung & Ooi 2011, eq. for the contact duration): t_c = 2.87 (m*^2 / (R* E*^2 v))^(1/5) at relative
+        normal speed v; linear: t_c = pi sqrt(m*/k).  Particle i against a partner of the smallest radius present
+        (m*, R* of that pair; the partner's speed bounded by |v_i| when i is the faster of the two, so v <= 2 |v_i|),
+        and against the walls at v = |v_i| (R* = R_i, m* = m_i).  Every pair's contact time is bounded below by the
+        value of its faster member, so the flag fires whenever some possible contact is resolved too coarsely."""
+        m, _ = props(p, c)
+        free = ~c.fixed
+        r_min = jnp.min(c.radius)
+        m_min = mass_of(p, r_min)
+        speed = jnp.sqrt(jnp.sum(s.vel * s.vel, -1))
+        big = jnp.asarray(jnp.inf, s.vel.dtype)
+
+        def t_c(estar, rstar, mstar, v):
+            if spring_law == "linear":
+                return jnp.pi * jnp.sqrt(mstar / p.stiffness) * jnp.ones_like(v)
+            ok = v > 0.0
+            t = 2.87 * (mstar * mstar / (rstar * estar * estar * jnp.where(ok, v, 1.0))) ** 0.2
+            return jnp.where(ok, t, big)
+
+        es = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
+        tc = t_c(es, c.radius * r_min / (c.radius + r_min), m * m_min / (m + m_min), 2.0 * speed)
+        if planes:
+            ew = cl.e_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
+            tc = jnp.minimum(tc, t_c(ew, c.radius, m, speed))
+        return jnp.where(free, tc / p.dt, big)
 
     def check(s: State, p: DEMParams, c: Consts):
         bad = {Flag.NAN: ~(jnp.all(jnp.isfinite(s.pos), -1) & jnp.all(jnp.isfinite(s.vel), -1))}
@@ -302,11 +382,22 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
             _, _, dist = wl.wall_geometry(planes, s.pos, c.radius)
             bad[Flag.PENETRATION] = ~c.fixed & jnp.any(dist < 0.0, -1)
         bad[Flag.TIME_STEP] = jnp.zeros(s.pos.shape[:1], bool).at[0].set(p.dt > p.dt_max)
+        if law != "impulse":  # the impulse law has no contact duration to resolve
+            bad[Flag.TIME_STEP] = bad[Flag.TIME_STEP] | (contact_steps(s, p, c) < p.min_contact_steps)
+        if rot:
+            bad[Flag.CONTACT_OVERFLOW] = s.n_contacts > ph.max_contacts
         flags, first = combine(bad)
         return flags, first, jnp.zeros((), jnp.int32)
 
+    def tangential_energy(h, delta, gstar, estar, rstar, p):
+        if mindlin:
+            return cl.mindlin_energy(h, delta, gstar, rstar)
+        kn = cl.normal_force(spring_law, delta, 0.0, estar, rstar, 1.0, p.stiffness, 0.0)[1]
+        return 0.5 * p.kt_ratio * kn * jnp.sum(h * h, -1)
+
     def energy(s: State, nbrs, p: DEMParams, c: Consts):
-        """(kinetic incl. rotational, elastic, gravitational) energy (J); elastic from the normal springs only."""
+        """(kinetic incl. rotational, elastic, gravitational) energy (J); elastic: the normal springs and, with
+        friction, the tangential springs (S_t |xi|^2 / 2 with mindlin, k_t |xi|^2 / 2 with linear_ratio)."""
         m, inv = props(p, c)
         free = ~c.fixed
         ke = 0.5 * jnp.sum(jnp.where(free, m * jnp.sum(s.vel ** 2, -1), 0.0))
@@ -315,12 +406,18 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         pairs, r_i, r_j, delta, contact, n, vrel, mstar, rstar, _, _ = pair_geometry(s.pos, s.vel, p, c, nbrs)
         estar = cl.e_star(p.youngs, p.poisson, p.youngs, p.poisson)
         el = 0.5 * jnp.sum(jnp.where(contact, cl.elastic_energy(spring_law, delta, estar, rstar, p.stiffness), 0.0))
+        if rot:  # each pair's spring is stored in both rows (xi_ji = -xi_ij): half of the sum
+            h = _lookup(s.hist, s.hist_j, nbrs.idx)
+            el = el + 0.5 * jnp.sum(jnp.where(contact, tangential_energy(
+                h, delta, cl.g_star(p.youngs, p.poisson, p.youngs, p.poisson), estar, rstar, p), 0.0))
         if planes:
             dw, _, _ = wl.wall_geometry(planes, s.pos, c.radius)
             ew = cl.e_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
-            el = el + jnp.sum(jnp.where(dw > 0.0, cl.elastic_energy(spring_law, dw, ew,
-                                                                   jnp.broadcast_to(c.radius[:, None], dw.shape),
-                                                                   p.stiffness), 0.0))
+            rw = jnp.broadcast_to(c.radius[:, None], dw.shape)
+            el = el + jnp.sum(jnp.where(dw > 0.0, cl.elastic_energy(spring_law, dw, ew, rw, p.stiffness), 0.0))
+            if rot:
+                gw = cl.g_star(p.youngs, p.poisson, p.wall_youngs, p.wall_poisson)
+                el = el + jnp.sum(jnp.where(dw > 0.0, tangential_energy(s.whist, dw, gw, ew, rw, p), 0.0))
         pe = jnp.sum(jnp.where(free, m * p.g * s.pos[:, -1], 0.0)) if ph.gravity else jnp.zeros((), s.pos.dtype)
         return ke, el, pe
 

@@ -16,7 +16,7 @@ import numpy as np
 from jaxsph.flags import Flag, SimulationError
 
 FATAL_DEFAULT = int(Flag.NAN | Flag.DENSITY | Flag.TIME_STEP | Flag.LEFT_BOX | Flag.WALL_CROSSING | Flag.PENETRATION
-                    | Flag.INFLOW)
+                    | Flag.INFLOW | Flag.CONTACT_OVERFLOW)
 
 
 class Health(NamedTuple):
