@@ -34,6 +34,7 @@ speeds would last fewer than ``min_contact_steps`` steps (``contact_steps``).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -54,8 +55,9 @@ def _traced(name):
     TRACE_COUNTS[name] = TRACE_COUNTS.get(name, 0) + 1
 
 
-class DEMPhysics(NamedTuple):
-    """Static description.  ``contact_law``: hertz | linear | impulse; ``damping``: calibrated | formula;
+@dataclass(frozen=True)
+class DEMPhysics:
+    """Static (hashable) description: which terms exist.  ``contact_law``: hertz | linear | impulse; ``damping``: calibrated | formula;
     ``tangential`` (with friction): mindlin (Hertz-Mindlin no-slip, S_t = 8 G* sqrt(R* delta), damped like the normal
     law; needs contact_law=hertz) | linear_ratio (k_t = kt_ratio x normal stiffness, damping ratio
     ``tangential_damping``); ``rolling``: constant rolling-resistance torque (Ai et al. 2011 model A), off unless set."""

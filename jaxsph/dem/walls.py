@@ -8,12 +8,14 @@ Fixed wall *particles* are ordinary particles with ``consts.fixed = True`` (infi
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import dataclass
 
 import jax.numpy as jnp
 
 
-class Plane(NamedTuple):
+@dataclass(frozen=True)
+class Plane:
+    """A static (hashable) plane wall."""
     normal: tuple  # unit normal into the domain
     offset: float  # plane at normal . x = offset
 
