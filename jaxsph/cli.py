@@ -70,11 +70,52 @@ def _overrides(args) -> dict:
     return values
 
 
+SUMMARY_SKIP = ("series", "settings", "config", "paper", "frames_list")  # long or nested: in summary.json only
+
+
+def _short(value):
+    """A result value as a short string, or None when it is too long for the summary (series, nested tables)."""
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, (int, str)):
+        text = str(value)
+        return text if len(text) <= 100 else None
+    if isinstance(value, (list, tuple)) and len(value) <= 8 and all(isinstance(v, (int, float, str)) for v in value):
+        return "[" + ", ".join(_short(v) for v in value) + "]"
+    return None
+
+
+def summary_lines(obj: dict) -> list:
+    """The human summary of a command's result: its scalar figures, flags and output paths as aligned lines, a
+    table of validation cases, never the per-step series (those are in the JSON and the files written)."""
+    lines = []
+    cases = obj.get("cases") if isinstance(obj, dict) else None
+    if isinstance(cases, list) and cases and all(isinstance(c, dict) for c in cases):
+        lines.append(f"{'case':<22} {'error':>12} {'tolerance':>12}  passed")
+        for c in cases:
+            err, tol = c.get("error", c.get("rel_error")), c.get("tolerance")
+            lines.append(f"{str(c.get('case', '?')):<22} {_short(err) if err is not None else '-':>12} "
+                         f"{_short(tol) if not isinstance(tol, dict) and tol is not None else '-':>12}  "
+                         f"{c.get('passed')}")
+    items = [(k, _short(v)) for k, v in (obj.items() if isinstance(obj, dict) else [])
+             if k not in SUMMARY_SKIP and k != "cases"]
+    items = [(k, v) for k, v in items if v is not None]
+    width = max((len(k) for k, _ in items), default=0)
+    lines.extend(f"{k:<{width}}  {v}" for k, v in items)
+    return lines
+
+
 def _emit(args, obj):
+    """``--json``: exactly one JSON object on stdout; ``-v``: the whole result, indented; ``-q``: nothing; else the
+    short summary (``summary_lines``)."""
     if args.json:
         print(json.dumps(to_jsonable(obj)))
-    else:
-        _log(json.dumps(to_jsonable(obj), indent=2))
+    elif getattr(args, "verbose", False):
+        print(json.dumps(to_jsonable(obj), indent=2))
+    elif not getattr(args, "quiet", False):
+        print("\n".join(summary_lines(to_jsonable(obj))))
 
 
 def _sph_module(scene):
@@ -122,13 +163,13 @@ def cmd_run(args):
     ov = _overrides(args)
     if scene == "waterfall":
         resolve_config(scene, ov)
-        return run_waterfall(ov, Path(args.out) if args.out else Path("runs/waterfall"), progress=not args.json,
+        return run_waterfall(ov, Path(args.out) if args.out else Path("runs/waterfall"), progress=not (args.json or args.quiet),
                              n_frames=args.frames if resume else 22, resume=resume, gif=args.animate)
     if scene in DEM_SCENES:
         mod, cfg = resolve_config(scene, ov)
         if scene == "dem_pile":
             out = Path(args.out) if args.out else Path("runs/dem_pile")
-            return dv.run_dem_pile(ov, progress=not args.json, out_dir=out, frames=args.frames, resume=resume,
+            return dv.run_dem_pile(ov, progress=not (args.json or args.quiet), out_dir=out, frames=args.frames, resume=resume,
                                    animate=args.animate)
         if scene == "dem_impact":
             return dv.validate_dem_impact(overrides=ov)
@@ -136,7 +177,7 @@ def cmd_run(args):
     mod, cfg = resolve_config(scene, ov)
     setup = mod.build(cfg)
     out = Path(args.out) if args.out else Path("runs") / scene
-    return run_sph(scene, cfg, setup, out, progress=not args.json, frames=args.frames, resume=resume,
+    return run_sph(scene, cfg, setup, out, progress=not (args.json or args.quiet), frames=args.frames, resume=resume,
                    animate=args.animate)
 
 
@@ -191,7 +232,7 @@ def cmd_validate(args):
         raise ConfigError(f"case: unknown '{args.case}', allowed: {', '.join(cases)}, all")
     if args.case in v.CASES:
         resolve_config(args.case, ov)
-    return cases[args.case](ov, progress=not args.json)
+    return cases[args.case](ov, progress=not (args.json or args.quiet))
 
 
 def _floats(name, text):
@@ -214,7 +255,7 @@ def cmd_sweep(args):
         if args.batching == "map" and not args.no_autodiff:
             raise ConfigError("--batching: invalid value 'map' with autodiff, allowed: vmap, auto (or add --no-autodiff)")
         return sweep_waterfall(heights, ov, Path(args.out) if args.out else Path("runs/waterfall_sweep"),
-                               progress=not args.json, autodiff=not args.no_autodiff, method=args.batching)
+                               progress=not (args.json or args.quiet), autodiff=not args.no_autodiff, method=args.batching)
     if args.scene == "dem_bounce":
         es = _floats("restitution", "0.1,0.3,0.5,0.7,0.9" if args.restitution is None else args.restitution)
         if any(not 0.01 <= e <= 1 for e in es):
@@ -229,7 +270,7 @@ def cmd_calibrate(args):
     cfg = override(CalibrationConfig(), _overrides(args))
     if cfg.dtype == "float64":  # the library does not switch x64 itself; the command line does, for this setting
         enable_x64()
-    return calibrate(cfg, progress=not args.json)
+    return calibrate(cfg, progress=not (args.json or args.quiet))
 
 
 def cmd_study(args):
@@ -264,6 +305,8 @@ def build_parser():
         sp.add_argument("--config", metavar="FILE", help="TOML file of settings (--set overrides it)")
         sp.add_argument("--out", metavar="DIR", help="output directory")
         sp.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
+        sp.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors (the files are written)")
+        sp.add_argument("-v", "--verbose", action="store_true", help="print the whole result as indented JSON")
         return sp
 
     r = common(sub.add_parser("run", help="run a scene"))
