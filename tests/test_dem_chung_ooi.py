@@ -3,7 +3,7 @@ whole validation (tests 1-3 for both materials of each, slow)."""
 
 import pytest
 
-from jaxsph import dem_chung_ooi as co
+from jaxsph.apps import dem_chung_ooi as co
 
 
 @pytest.mark.parametrize("fn", [co.test4, co.test5, co.test6], ids=["test4", "test5", "test6"])
