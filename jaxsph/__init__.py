@@ -2,15 +2,16 @@
 
 import os as _os
 
-# Measured here: this XLA CPU flag makes the neighbour kernels 1.3-2x faster (README, performance notes).
+# This XLA CPU flag makes the neighbour kernels 1.3-2x faster (docs/performance.md).
 # Set JAXSPH_NO_XLA_FLAGS=1 to keep XLA's defaults.  Effective only if jax's backend is not started yet.
 if not _os.environ.get("JAXSPH_NO_XLA_FLAGS") and "ynn_fusion" not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_experimental_ynn_fusion_type=").strip()
 
-import jax
+import jax  # noqa: E402
 
 from jaxsph.flags import Flag, SimulationError  # noqa: E402
 from jaxsph.params import SPHParams  # noqa: E402
+from jaxsph.run import Frames, Remat, Restart, rollout, simulate, sweep  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -20,4 +21,5 @@ def enable_x64(on: bool = True):
     jax.config.update("jax_enable_x64", on)
 
 
-__all__ = ["Flag", "SimulationError", "SPHParams", "enable_x64"]
+__all__ = ["Flag", "Frames", "Remat", "Restart", "SimulationError", "SPHParams", "enable_x64", "rollout", "simulate",
+           "sweep"]

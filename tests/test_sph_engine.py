@@ -271,3 +271,22 @@ def test_neighbor_sums_is_the_sum_of_each_masked_term():
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-6, atol=1e-6)
     got = neighbor_sums((jnp.asarray(c), jnp.asarray(m2)))
     np.testing.assert_allclose(np.asarray(got), (c * m2).sum(1), rtol=1e-6, atol=1e-6)
+
+
+def test_sweep_over_a_traced_parameter_equals_separate_runs():
+    """``jaxsph.sweep(setup, c0=[...])`` (one batched program) = one ``simulate_fixed`` per member; an unknown
+    name is refused naming the allowed fields."""
+    import jaxsph
+    from jaxsph.run import simulate_fixed
+    from jaxsph.scenes import dam_break
+    s = dam_break.build(dam_break.DamBreakConfig(dp=0.05715 / 6, t_end=0.005))
+    observe = dam_break.front_observer(s)
+    res = jaxsph.sweep(s, observe=observe, c0=[12.0, 16.0])
+    assert res.observables["front"].shape == (2, s.n_steps) and res.health.flags.shape == (2,)
+    for b, c0 in enumerate([12.0, 16.0]):
+        one = simulate_fixed(s._replace(params=s.params._replace(c0=jnp.float32(c0))), observe=observe)
+        np.testing.assert_allclose(np.asarray(res.state.rho[b]), np.asarray(one[0].rho), rtol=2e-5)
+        np.testing.assert_allclose(res.observables["front"][b], np.asarray(one[1]["front"]), rtol=1e-5)
+    assert np.abs(np.asarray(res.state.rho[0] - res.state.rho[1])).max() > 1e-3
+    with pytest.raises(ValueError, match="allowed: c0"):
+        jaxsph.sweep(s, sound_speed=[1.0])
