@@ -47,6 +47,7 @@ import numpy as np
 from jaxsph import gradients as G
 from jaxsph import neighbors as nb
 from jaxsph.config import ConfigError, override, setting, to_dict
+from jaxsph.scenes.common import require_x64
 
 CONSTANTS = ("c0", "rho0", "gamma", "alpha")
 NEIGHBOR_HEADROOM = 1.2  # x the neighbour slots the probe runs needed (gradients.allocate_neighbors)
@@ -216,8 +217,8 @@ def _start_values(cfg: CalibrationConfig, H: float):
 
 def make_problem(cfg: CalibrationConfig):
     """Everything one experiment needs: scene, observations, loss and its gradient (a SimpleNamespace)."""
-    if cfg.dtype == "float64" and not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
+    if cfg.dtype == "float64":
+        require_x64()
     names = cfg.fit_names()
     H_guess = BUCHNER_H if cfg.experiment == "buchner" else 2 * MM_A
     true, init, usual_c0 = _start_values(cfg, H_guess)

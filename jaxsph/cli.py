@@ -3,6 +3,11 @@
 Every subcommand takes ``--set key=value`` (repeatable), ``--config FILE`` (TOML; --set overrides it),
 ``--out DIR`` and ``--json`` (exactly one JSON object on stdout; progress and logs go to stderr).  Bad input
 exits with code 2 and one line naming the field and what is allowed, and writes nothing.
+
+Precision: JAX starts in float32 and the library refuses ``dtype = float64`` while x64 is off.  The CLI switches
+x64 on (``jaxsph.enable_x64()``) before a command builds any array when its resolved settings ask for float64:
+``--set dtype=float64`` (or ``dtype`` in ``--config``), or a scene whose default dtype is float64 (dem_impact,
+dem_bounce, calibrate eos).
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import time
 import tomllib
 from pathlib import Path
 
+from jaxsph import enable_x64
 from jaxsph.config import ConfigError, parse_sets, to_dict, to_toml
 
 SPH_SCENES = ("hydrostatic", "dam_break", "poiseuille", "waterfall")
@@ -66,6 +72,12 @@ def _config_class(mod):
                 and v.__module__ == mod.__name__)
 
 
+def _x64_for(cfg):
+    """Switch x64 on if the resolved config ``cfg`` asks for float64 (called before the command builds arrays)."""
+    if getattr(cfg, "dtype", None) == "float64":
+        enable_x64()
+
+
 def resolve_config(scene, overrides):
     """The scene's config with overrides applied (validated): raises ConfigError."""
     from jaxsph.config import override
@@ -96,14 +108,14 @@ def cmd_run(args):
     if scene not in SPH_SCENES + DEM_SCENES:
         raise ConfigError(f"scene: unknown '{scene}', allowed: {', '.join(SPH_SCENES + DEM_SCENES)}")
     ov = _overrides(args)
+    mod, cfg = resolve_config(scene, ov)
+    _x64_for(cfg)
     if scene == "waterfall":
         from jaxsph.waterfall import run_waterfall
-        resolve_config(scene, ov)
         return run_waterfall(ov, Path(args.out) if args.out else Path("runs/waterfall"), progress=not args.json,
                              n_frames=args.frames if resume else 22, resume=resume, gif=args.animate)
     if scene in DEM_SCENES:
         from jaxsph.dem import validate as dv
-        mod, cfg = resolve_config(scene, ov)
         if scene == "dem_pile":
             out = Path(args.out) if args.out else Path("runs/dem_pile")
             return dv.run_dem_pile(ov, progress=not args.json, out_dir=out, frames=args.frames, resume=resume,
@@ -111,7 +123,6 @@ def cmd_run(args):
         if scene == "dem_impact":
             return dv.validate_dem_impact(overrides=ov)
         return dv.sweep_dem_bounce([cfg.restitution], ov)
-    mod, cfg = resolve_config(scene, ov)
     setup = mod.build(cfg)
     out = Path(args.out) if args.out else Path("runs") / scene
     return run_sph(scene, cfg, setup, out, progress=not args.json, frames=args.frames, resume=resume,
@@ -167,6 +178,7 @@ def cmd_validate(args):
 
     def dem_impact(overrides=None, progress=False):
         from jaxsph.dem.validate import validate_dem_impact
+        _x64_for(resolve_config("dem_impact", overrides or {})[1])
         return validate_dem_impact(overrides=overrides)
     cases["dem_impact"] = dem_impact
     ov = _overrides(args)
@@ -181,7 +193,7 @@ def cmd_validate(args):
     if args.case not in cases:
         raise ConfigError(f"case: unknown '{args.case}', allowed: {', '.join(cases)}, all")
     if args.case in v.CASES:
-        resolve_config(args.case, ov)
+        _x64_for(resolve_config(args.case, ov)[1])
     return cases[args.case](ov, progress=not args.json)
 
 
@@ -200,6 +212,7 @@ def cmd_sweep(args):
     if args.scene == "waterfall":
         heights = _floats("heights", args.heights or "0.35,0.45,0.55")
         _, cfg = resolve_config("waterfall", ov)
+        _x64_for(cfg)
         if args.batching == "map" and not args.no_autodiff:
             raise ConfigError("--batching: invalid value 'map' with autodiff, allowed: vmap, auto (or add --no-autodiff)")
         from jaxsph.waterfall import sweep_waterfall
@@ -209,6 +222,7 @@ def cmd_sweep(args):
         es = _floats("restitution", args.restitution or "0.1,0.3,0.5,0.7,0.9")
         if any(e > 1 for e in es):
             raise ConfigError(f"--restitution: values must be in (0, 1], got {args.restitution!r}")
+        _x64_for(resolve_config("dem_bounce", ov)[1])
         from jaxsph.dem.validate import sweep_dem_bounce
         return sweep_dem_bounce(es, ov)
     raise ConfigError(f"scene: unknown '{args.scene}' for sweep, allowed: waterfall, dem_bounce")
@@ -217,8 +231,11 @@ def cmd_sweep(args):
 def cmd_calibrate(args):
     if args.what != "eos":
         raise ConfigError(f"what: unknown '{args.what}', allowed: eos")
-    from jaxsph.calibrate import calibrate_eos
-    return calibrate_eos(_overrides(args), progress=not args.json)
+    from jaxsph.calibrate import CalibrationConfig, calibrate_eos
+    from jaxsph.config import override
+    ov = _overrides(args)
+    _x64_for(override(CalibrationConfig(), ov))
+    return calibrate_eos(ov, progress=not args.json)
 
 
 def cmd_study(args):
@@ -285,6 +302,8 @@ def main(argv=None):
         args = parser.parse_args(argv)
         if not getattr(args, "fn", None):
             raise UsageError("a subcommand is required: run, sweep, validate, calibrate, study, bench")
+        if parse_sets(args.set).get("dtype") == "float64":  # before any array: bench and study take it too
+            enable_x64()
         t0 = time.perf_counter()
         result = args.fn(args)
         if isinstance(result, dict) and "wall_time_s" not in result:

@@ -14,6 +14,7 @@ import traceback
 
 import numpy as np
 
+from jaxsph import enable_x64
 from jaxsph.config import ConfigError, override
 from jaxsph.flags import SimulationError
 
@@ -70,6 +71,8 @@ def error_vs_runtime(quick=False, overrides=None, out_dir=None, log=print):
     for name, dps in spacings.items():
         rows = []
         for dtype in dtypes:
+            if dtype == "float64":
+                enable_x64()  # the float64 rows (the library refuses float64 while x64 is off)
             for dp in dps:
                 for f in factors:
                     ov = dict(extra[name], dp=repr(dp), cfl=repr(f), dtype=dtype)
@@ -112,6 +115,8 @@ def _dem_rows(quick, log):
     rows = []
     for dtf in ([0.02, 0.01] if quick else [0.04, 0.02, 0.01, 0.005]):
         for dtype in (["float32"] if quick else ["float32", "float64"]):
+            if dtype == "float64":
+                enable_x64()
             try:
                 r = validate_dem_impact(overrides={"dt_factor": repr(dtf), "dtype": dtype})
             except (TypeError, ConfigError) as e:

@@ -1,13 +1,11 @@
 """Drop on a floor: rebound vs e^2 h0 and d(rebound)/de by AD against the exact 2 e h0 (one vmapped batch)."""
 
-import jax
+import numpy as np
+import pytest
 
-jax.config.update("jax_enable_x64", True)
+from jaxsph.dem.validate import sweep_dem_bounce
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from jaxsph.dem.validate import sweep_dem_bounce  # noqa: E402
+pytestmark = pytest.mark.x64  # float64 throughout (tests/conftest.py)
 
 ES = [0.3, 0.5, 0.7, 0.9]
 

@@ -3,19 +3,19 @@ history survives neighbour-list reordering."""
 
 import jax
 
-jax.config.update("jax_enable_x64", True)
+import warnings
 
-import warnings  # noqa: E402
+import jax.numpy as jnp
+import numpy as np
+import pytest
 
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+from jaxsph import neighbors as nbm
+from jaxsph.dem import step as ds
+from jaxsph.dem import walls as wl
+from jaxsph.neighbors import NeighborSpec
+from jaxsph.run import rollout
 
-from jaxsph import neighbors as nbm  # noqa: E402
-from jaxsph.dem import step as ds  # noqa: E402
-from jaxsph.dem import walls as wl  # noqa: E402
-from jaxsph.neighbors import NeighborSpec  # noqa: E402
-from jaxsph.run import rollout  # noqa: E402
+pytestmark = pytest.mark.x64  # float64 throughout (tests/conftest.py)
 
 R = 0.005
 

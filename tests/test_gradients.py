@@ -3,17 +3,16 @@ for c0, rho0, alpha and the column height; grad of vmap = vmap of grad; checkpoi
 truncation changes only the gradient, not the values."""
 
 import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
 
-jax.config.update("jax_enable_x64", True)
+from jaxsph import gradients as G
+from jaxsph import neighbors as nb
+from jaxsph.config import override
+from jaxsph.scenes import dam_break
 
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from jaxsph import gradients as G  # noqa: E402
-from jaxsph import neighbors as nb  # noqa: E402
-from jaxsph.config import override  # noqa: E402
-from jaxsph.scenes import dam_break  # noqa: E402
+pytestmark = pytest.mark.x64  # float64 throughout (tests/conftest.py)
 
 N_STEPS = 200
 

@@ -1,7 +1,7 @@
 """Sweeps sharded over devices (4 fake CPU devices) and over processes (2 x 2 CPU devices, jax.distributed).
 
 Every check runs in a subprocess: the device count is fixed when jax's backend starts, and the in-process
-jax of the test session has one device (and may have x64 switched on by other test modules).
+jax of the test session has one device.
 """
 
 import json
@@ -61,7 +61,9 @@ FOUR_DEVICES = textwrap.dedent("""
     out["full_devices"] = len(full[0].pos.sharding.device_set)
     out["t_sharded_full_s"] = time.perf_counter() - t
 
-    from jaxsph.dem.validate import sweep_dem_bounce  # float64: switches x64 on, so it runs last
+    import jaxsph
+    jaxsph.enable_x64()  # the bounce scene is float64; the SPH runs above stay float32, so it runs last
+    from jaxsph.dem.validate import sweep_dem_bounce
     t = time.perf_counter()
     out["dem"] = [sweep_dem_bounce([0.4], {"contact_law": "hertz"}, shard=s) for s in (False, True)]
     out["t_dem_s"] = time.perf_counter() - t

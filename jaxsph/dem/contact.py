@@ -14,19 +14,32 @@ Conventions (SI units):
 Restitution convention.  The measured coefficient is e = (separation normal speed after the contact) /
 (approach normal speed before it), with the clipped (non-attractive) force.  Clipping raises the measured e
 above the input of the textbook formulas (Hertz: 0.2 -> 0.33).  With ``damping="calibrated"`` (default) the
-damping coefficient is chosen so that the measured e equals the input: a table of measured e against the
-dimensionless damping coefficient (zeta for ``linear``, a for ``hertz``; both laws have a velocity- and
-stiffness-independent e) is integrated once on the host with scipy (rtol 1e-10) and inverted by ``jnp.interp``
-(traced, so vmap/grad over e work).  With ``damping="formula"`` the textbook formulas are used unchanged.
+damping coefficient is chosen so that the measured e equals the input (both laws have a velocity- and
+stiffness-independent e), by ``jnp.interp`` in a table of measured e against the dimensionless damping
+coefficient (traced, so vmap/grad over e work):
+- ``linear``: the clipped spring-dashpot has the closed form (Schwager & Poeschel 2007, Granular Matter 9, 465)
+  e(zeta) = exp(-2 zeta arccos(zeta) / sqrt(1 - zeta^2))   (zeta < 1; arccosh, sqrt(zeta^2 - 1) above 1,
+  e(1) = exp(-2)); the contact ends where the force vanishes, at omega t = pi - 2 arctan(zeta / sqrt(1 - zeta^2)).
+  The table is this formula on 2 001 points, zeta in [1e-6, 1e6] (e down to 2.5e-13), built at import.
+- ``hertz``: no closed form; the table ``jaxsph/data/restitution_hertz.csv`` (401 rows, a in [0, 12], e down to
+  0.0055) holds the ODE solve of ``measured_restitution`` (scipy DOP853, rtol 1e-11), read at import.
+  Regenerate it with ``python -m jaxsph.dem.contact --write-table`` (about 15 s).
+A concrete e outside a table's range is refused (``check_restitution``); a traced e is clamped to the range.
+With ``damping="formula"`` the textbook formulas are used unchanged.
 """
 
 from __future__ import annotations
 
-import functools
+import argparse
 import math
+from importlib import resources
+from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxsph.config import ConfigError
 
 SQRT56 = math.sqrt(5.0 / 6.0)
 
@@ -96,26 +109,86 @@ def measured_restitution(law: str, c: float) -> float:
 
 
 def compute_table(law: str, n: int = 400, cmax: float = 12.0):
-    """(damping coefficients c, measured e), e decreasing in c (host, about 15 s per law)."""
+    """(damping coefficients c, measured e) by the ODE solve, e decreasing in c (host, about 15 s per law)."""
     c = np.concatenate([[0.0], np.geomspace(1e-4, cmax, n)])
     e = np.array([measured_restitution(law, float(x)) for x in c])
     return c, np.minimum.accumulate(e)  # monotone (it is, up to solver noise)
 
 
-@functools.lru_cache(maxsize=None)
+def linear_restitution(zeta):
+    """Closed-form measured e of the clipped linear spring-dashpot for damping ratio ``zeta`` >= 0 (numpy).
+
+    e = exp(-2 zeta g(zeta)), g = arccos(zeta) / sqrt(1 - zeta^2) (zeta < 1), arccosh(zeta) / sqrt(zeta^2 - 1)
+    (zeta > 1), g = 1 - (zeta - 1) / 3 within 1e-6 of 1 (Schwager & Poeschel 2007, eqs. 20 and 25).
+    """
+    z = np.asarray(zeta, np.float64)
+    u = z - 1.0
+    near = np.abs(u) < 1e-6
+    lo = np.clip(z, 0.0, 1.0 - 1e-6)
+    hi = np.maximum(z, 1.0 + 1e-6)
+    g = np.where(near, 1.0 - u / 3.0,
+                 np.where(z < 1.0, np.arccos(lo) / np.sqrt(1.0 - lo * lo), np.arccosh(hi) / np.sqrt(hi * hi - 1.0)))
+    return np.exp(-2.0 * z * g)
+
+
+TABLE_FILE = "restitution_hertz.csv"
+TABLE_HEADER = """measured restitution e of the clipped Hertz-Tsuji contact against its dimensionless damping a
+fn = 4/3 E* sqrt(R*) delta^1.5 + a sqrt(S_n m*) ddot (jaxsph/dem/contact.py), clipped at 0
+each row: jaxsph.dem.contact.measured_restitution("hertz", a) (scipy DOP853, rtol 1e-11, atol 1e-13), e made monotone
+regenerate: python -m jaxsph.dem.contact --write-table
+columns: a, e"""
+
+
+def _linear_table():
+    z = np.concatenate([[0.0], np.geomspace(1e-6, 1e6, 2001)])
+    return z, linear_restitution(z)
+
+
+def _read_hertz_table():
+    with resources.files("jaxsph.data").joinpath(TABLE_FILE).open() as f:
+        a, e = np.loadtxt(f, delimiter=",", unpack=True)
+    return a, e
+
+
+def write_table(path=None) -> Path:
+    """Solve the Hertz table again (``compute_table``) and write it as CSV (default: the package's data file)."""
+    path = Path(path) if path else Path(__file__).resolve().parents[1] / "data" / TABLE_FILE
+    a, e = compute_table("hertz")
+    np.savetxt(path, np.column_stack([a, e]), delimiter=",", fmt="%.17g", header=TABLE_HEADER)
+    return path
+
+
+TABLES = {"linear": _linear_table(), "hertz": _read_hertz_table()}  # (damping coefficient, measured e), e decreasing
+
+
 def calibration_table(law: str):
-    """The stored table (``_calibration.py``, written by ``python -m jaxsph.dem.contact``) or a fresh one."""
-    try:
-        from jaxsph.dem import _calibration
-        c, e = _calibration.TABLES[law]
-        return np.asarray(c), np.asarray(e)
-    except (ImportError, KeyError):
-        return compute_table(law)
+    """(dimensionless damping coefficient, measured e) of ``law``, e decreasing (module docstring)."""
+    if law not in TABLES:
+        raise ConfigError(f"contact_law: no restitution table for '{law}', allowed: {', '.join(TABLES)}")
+    return TABLES[law]
+
+
+def restitution_range(law: str):
+    """The smallest and largest e the calibrated damping of ``law`` reaches."""
+    e = calibration_table(law)[1]
+    return float(e[-1]), float(e[0])
+
+
+def check_restitution(law: str, e, mode: str = "calibrated", field: str = "restitution"):
+    """Refuse a concrete e (scalar or array) outside the calibrated range of ``law`` (ConfigError naming it)."""
+    if mode != "calibrated" or law not in TABLES:
+        return
+    lo, hi = restitution_range(law)
+    for x in np.atleast_1d(np.asarray(e, np.float64)):
+        if not lo <= x <= hi:
+            raise ConfigError(f"{field}: {x:g} outside the calibrated range [{lo:.3g}, {hi:g}] of the {law} contact")
 
 
 def calibrated_damping(law: str, e):
-    """Damping coefficient giving the measured restitution ``e`` (traced in e)."""
+    """Damping coefficient giving the measured restitution ``e`` (traced in e; a traced e is clamped to the table)."""
     c, em = calibration_table(law)
+    if not isinstance(e, jax.core.Tracer):
+        check_restitution(law, e)
     dt = jnp.result_type(e, jnp.float32) if not hasattr(e, "dtype") else e.dtype
     return jnp.interp(e, jnp.asarray(em[::-1], dt), jnp.asarray(c[::-1], dt))
 
@@ -209,12 +282,11 @@ def elastic_energy(law: str, delta, estar, rstar, k_lin):
     return jnp.where(ok, u, 0.0)
 
 
-if __name__ == "__main__":  # regenerate the stored calibration table
-    import pathlib
-    out = ["# ruff: noqa", "\"\"\"Generated by ``python -m jaxsph.dem.contact``: measured restitution against damping.\"\"\"", "",
-           "TABLES = {"]
-    for law in ("linear", "hertz"):
-        c, e = compute_table(law)
-        out.append(f"    {law!r}: ({[float(x) for x in c]!r},\n     {[float(x) for x in e]!r}),")
-    out.append("}")
-    pathlib.Path(__file__).with_name("_calibration.py").write_text("\n".join(out) + "\n")
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(prog="python -m jaxsph.dem.contact", description="restitution tables")
+    ap.add_argument("--write-table", nargs="?", const="", metavar="PATH",
+                    help=f"solve the Hertz table again and write it (default: jaxsph/data/{TABLE_FILE})")
+    args = ap.parse_args()
+    if args.write_table is None:
+        ap.error("nothing to do: pass --write-table")
+    print(write_table(args.write_table or None))

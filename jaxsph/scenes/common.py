@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -91,11 +92,20 @@ def cast_state(state: State, consts: Consts, params: SPHParams, dtype):
     return st, cs, SPHParams(*(jnp.asarray(v, dt) for v in params))
 
 
+X64_NEEDED = "dtype=float64 needs jaxsph.enable_x64() before any array is created"
+
+
+def require_x64():
+    """Refuse float64 while JAX runs in float32 (``jax_enable_x64`` off): ConfigError.  The library never
+    switches x64 itself; ``jaxsph.enable_x64()`` (or ``jaxsph ... --set dtype=float64``) does."""
+    if not jax.config.jax_enable_x64:
+        raise ConfigError(X64_NEEDED)
+
+
 def check_dtype(cfg):
+    """``cfg.dtype == "float64"`` needs x64 on (``require_x64``)."""
     if cfg.dtype == "float64":
-        import jax
-        if not jax.config.jax_enable_x64:
-            jax.config.update("jax_enable_x64", True)
+        require_x64()
 
 
 def fluid_count_error(n, what):

@@ -66,6 +66,7 @@ def build(cfg: DemBounceConfig) -> Setup:
     ph = DEMPhysics(dim=dim, contact_law=cfg.contact_law, friction=False, damping=cfg.damping,
                     walls=(wl.floor(dim, floor_h),), gravity=True)
     spec = NeighborSpec(box=(side,) * dim, cutoff=2.0 * R, skin=0.5 * R)
+    cl.check_restitution(cfg.contact_law, cfg.restitution, cfg.damping)
     dtype = jnp.dtype(cfg.dtype)
     p = DEMParams(dt=dt, g=cfg.g, density=cfg.density, youngs=cfg.youngs_modulus, poisson=cfg.poisson,
                   wall_youngs=cfg.wall_factor * cfg.youngs_modulus, wall_poisson=cfg.poisson,

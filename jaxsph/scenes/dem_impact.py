@@ -107,6 +107,7 @@ def build(cfg: DemImpactConfig) -> Setup:
     ph = DEMPhysics(dim=dim, contact_law=cfg.contact_law, friction=False, damping=cfg.damping, walls=planes,
                     gravity=False)
     spec = NeighborSpec(box=(side,) * dim, cutoff=2.0 * R, skin=0.5 * R)
+    cl.check_restitution(cfg.contact_law, cfg.restitution, cfg.damping)
     dtype = jnp.dtype(cfg.dtype)
     p = DEMParams(dt=dt, g=0.0, density=t["density"], youngs=t["youngs_modulus"], poisson=t["poisson"],
                   wall_youngs=cfg.wall_factor * t["youngs_modulus"], wall_poisson=t["poisson"],

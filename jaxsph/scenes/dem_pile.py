@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.config import ConfigError, setting
+from jaxsph.dem import contact as cl
 from jaxsph.dem import walls as wl
 from jaxsph.dem.step import (
     Consts,
@@ -101,6 +102,7 @@ def build(cfg: DemPileConfig) -> Setup:
                     damping=cfg.damping, walls=planes, gravity=True, max_contacts=10 if dim == 2 else 16,
                     rolling=cfg.rolling_friction > 0 and (cfg.friction > 0 or cfg.wall_friction > 0))
     spec = NeighborSpec(box=box, cutoff=2.0 * R, skin=0.5 * R)
+    cl.check_restitution(cfg.contact_law, cfg.restitution, cfg.damping)
     dtype = jnp.dtype(cfg.dtype)
     p = DEMParams(dt=dt, g=cfg.g, density=cfg.density, youngs=cfg.youngs_modulus, poisson=cfg.poisson,
                   wall_youngs=cfg.wall_factor * cfg.youngs_modulus, wall_poisson=cfg.poisson,
