@@ -47,6 +47,7 @@ def test_pile_config_and_build():
     cfg = override(dp.DemPileConfig(), {"n_particles": "300", "friction": "0.3"})
     setup = dp.build(cfg)
     assert setup.state0.pos.shape == (300, 2) and setup.state0.hist is not None
+    assert setup.state0.pos.dtype == setup.params.dt.dtype == np.float32  # the float32 default
     assert setup.meta["dt"] <= 0.05 * setup.meta["contact_time"]
     with pytest.raises(ConfigError):
         override(dp.DemPileConfig(), {"friction": "-1"})

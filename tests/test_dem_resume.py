@@ -1,6 +1,8 @@
 """DEM pile runs write their outputs and resume: a run killed after a checkpoint and resumed ends bit for bit
 where an uninterrupted run ends (positions, velocities, rotation and the tangential contact history)."""
 
+import contextlib
+import io
 import json
 import signal
 import subprocess
@@ -10,6 +12,7 @@ import time
 import numpy as np
 import pytest
 
+from jaxsph import cli
 from jaxsph.config import ConfigError, override
 from jaxsph.io.frames import read_frame, read_pvd
 from jaxsph.run import simulate
@@ -43,6 +46,7 @@ def test_dem_resume_in_process_is_bit_for_bit(tmp_path):
     for k in HISTORY:
         x, y = np.asarray(getattr(a, k)), np.asarray(getattr(b, k))
         assert x.dtype == y.dtype and np.array_equal(x, y), k
+    assert a.pos.dtype == a.hist.dtype == np.float32  # the float32 default
     hj = np.asarray(a.hist_j)
     assert (hj < hj.shape[0]).sum() > 100 and np.abs(np.asarray(a.hist)).max() > 0  # contacts carry history
     assert np.abs(np.asarray(a.omega)).max() > 0
@@ -58,6 +62,15 @@ def _cli(*args):
     return [sys.executable, "-m", "jaxsph.cli", "run", *args]
 
 
+def _cli_in_process(*args):
+    """``jaxsph run ARGS --json`` through ``cli.main`` in this process: the printed summary."""
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = cli.main(["run", *map(str, args), "--json"])
+    assert code == 0
+    return json.loads(buf.getvalue())
+
+
 def _measurement(summary):
     return {k: summary[k] for k in MEASURED}
 
@@ -66,10 +79,7 @@ def _measurement(summary):
 def ref_run(tmp_path_factory):
     """An uninterrupted CLI run of a small pile with 10 frames."""
     out = tmp_path_factory.mktemp("dem") / "ref"
-    r = subprocess.run(_cli("dem_pile", *CLI_SETS, "--out", str(out), "--frames", "10", "--json"),
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    return out, json.loads(r.stdout)
+    return out, _cli_in_process("dem_pile", *CLI_SETS, "--out", out, "--frames", "10")
 
 
 def test_cli_dem_pile_writes_outputs(ref_run):
@@ -82,6 +92,7 @@ def test_cli_dem_pile_writes_outputs(ref_run):
     on_disk = json.loads((out / "summary.json").read_text())
     assert _measurement(on_disk) == _measurement(summary) and on_disk["config"]["n_particles"] == 200
     assert 0.5 < summary["packing_fraction"] < 0.95 and summary["n_particles"] == 200 and summary["n_steps"] == 3421
+    assert summary["config"]["dtype"] == "float32" and np.load(out / "final_state.npz")["pos"].dtype == np.float32
     entries = read_pvd(out / "particles.pvd")
     vtu = sorted((out / "frames").glob("*.vtu"))
     # t = 0, then every ceil(n_steps / 10) steps rounded up to the runner's 100-step chunks, and the end
@@ -96,7 +107,7 @@ def test_cli_dem_pile_writes_outputs(ref_run):
 
 def test_cli_dem_pile_from_its_config_killed_and_resumed_ends_bit_for_bit(ref_run, tmp_path):
     """The run is restarted from the reference's resolved config.toml (no --set), killed after its first
-    checkpoint and resumed with ``jaxsph run --resume DIR``: it ends bit for bit where the reference ends, so both
+    checkpoint (a child process) and resumed with ``jaxsph run --resume DIR`` (in process): it ends bit for bit where the reference ends, so both
     --config and --resume reproduce the run and its measurement."""
     ref, ref_summary = ref_run
     out = tmp_path / "run"
@@ -112,9 +123,7 @@ def test_cli_dem_pile_from_its_config_killed_and_resumed_ends_bit_for_bit(ref_ru
     killed_at = int(np.load(ck)["k"])
     assert 0 < killed_at < ref_summary["n_steps"], "the run ended before it was killed"
     assert not (out / "summary.json").exists()
-    r = subprocess.run(_cli("--resume", str(out), "--json"), capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    summary = json.loads(r.stdout)
+    summary = _cli_in_process("--resume", out)
     assert summary["resumed"] is True and _measurement(summary) == _measurement(ref_summary)
     assert summary["config"] == ref_summary["config"]
     a, b = np.load(ref / "final_state.npz"), np.load(out / "final_state.npz")

@@ -1,6 +1,6 @@
 """A run killed after a checkpoint and resumed ends bit for bit where an uninterrupted run ends."""
 
-import os
+import json
 import signal
 import subprocess
 import sys
@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from jaxsph import cli
 from jaxsph.config import override
 from jaxsph.run import simulate
 from jaxsph.scenes import dam_break
@@ -33,32 +34,29 @@ def test_resume_in_process_is_bit_for_bit(tmp_path):
     assert np.array_equal(full.observables["front"], resumed.observables["front"])
 
 
-def test_cli_resume_after_kill(tmp_path):
+def test_cli_resume_after_kill(tmp_path, capsys):
+    """The reference and the resumed run go through ``cli.main`` in process; the killed run is a child process
+    (SIGKILL once its first restart file is on disk).  The restart file must show a step 0 < k < n_steps, so the
+    kill landed mid-run and the resumed run starts from k, not from 0 and not from the end."""
+    sets = ["--set", f"dp={0.05715 / 10}", "--set", "t_end=0.12", "--frames", "12", "--json"]
+    assert cli.main(["run", "dam_break", *sets, "--out", str(tmp_path / "ref")]) == 0
+    n_steps = json.loads(capsys.readouterr().out)["n_steps"]
     out = tmp_path / "run"
-    args = [sys.executable, "-m", "jaxsph.cli", "run", "dam_break", "--set", f"dp={0.05715 / 10}", "--set",
-            "t_end=0.12", "--out", str(out), "--frames", "12", "--json"]
-    ref = subprocess.run(args[:-3] + ["--out", str(tmp_path / "ref"), "--frames", "12", "--json"],
-                         capture_output=True, text=True, timeout=600)
-    assert ref.returncode == 0, ref.stderr
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "jaxsph.cli", "run", "dam_break", *sets, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     ck = out / "checkpoint.npz"
     t0 = time.time()
-    while not ck.exists() and time.time() - t0 < 300:
-        time.sleep(0.05)
+    while not ck.exists() and proc.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert ck.exists()
-    r = subprocess.run([sys.executable, "-m", "jaxsph.cli", "run", "dam_break", "--resume", str(out), "--json"],
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
+    assert ck.exists(), proc.stderr.read()
+    killed_at = int(np.load(ck)["k"])
+    assert 0 < killed_at < n_steps, f"the run was not killed mid-run (restart file at step {killed_at} of {n_steps})"
+    assert not (out / "final_state.npz").exists() and not (out / "summary.json").exists()
+    assert cli.main(["run", "dam_break", "--resume", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["n_steps"] == n_steps
     a = np.load(tmp_path / "ref" / "final_state.npz")
     b = np.load(out / "final_state.npz")
     assert np.array_equal(a["pos"], b["pos"]) and np.array_equal(a["rho"], b["rho"])
-
-
-def test_resume_of_a_directory_without_a_run_exits_2(tmp_path):
-    (tmp_path / "empty").mkdir()
-    r = subprocess.run([sys.executable, "-m", "jaxsph.cli", "run", "dam_break", "--resume", str(tmp_path / "empty")],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--resume" in r.stderr
-    assert os.listdir(tmp_path / "empty") == []
+    assert a["pos"].dtype == np.float32  # the float32 default

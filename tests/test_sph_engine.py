@@ -50,6 +50,7 @@ def test_momentum_conserved_without_walls(physics):
     drift = np.abs(_momentum(res.state) - _momentum(s0)).max() / scale
     assert drift < 1e-4, drift
     assert np.abs(np.asarray(res.state.vel) - np.asarray(s0.vel)).max() > 1e-4  # something did move
+    assert res.state.pos.dtype == res.state.vel.dtype == jnp.float32  # the float32 default
 
 
 def test_jit_equals_eager():

@@ -102,6 +102,7 @@ def test_mapped_sweep_equals_the_vmapped_sweep():
         for k in ("E_zone_smooth", "E_total", "E_kin"):
             a, b = np.asarray(raw_m[key][k]), np.asarray(raw_v[key][k])
             assert a.shape == b.shape and float(np.abs(b).max()) > 0
+            assert a.dtype == b.dtype == np.float32  # the float32 default
             np.testing.assert_allclose(a, b, rtol=0, atol=5e-5 * float(np.abs(b).max()))
     # the members differ (a test that cannot fail otherwise): heights 0.4 and 0.5 give different energies
     assert abs(float(raw_m["obs"]["E_total"][0, -1]) - float(raw_m["obs"]["E_total"][1, -1])) > 1.0
