@@ -69,6 +69,7 @@ def test_twin_short_run_json_and_descent():
     assert res["rel_error"]["c0"] < res["initial_rel_error"]["c0"]
 
 
+@pytest.mark.x64  # dtype float64: descents equal to 1e-9
 def test_forward_and_reverse_gradients_give_the_same_descent():
     runs = {m: calibrate_eos({"iterations": 2, "t_end": 0.01, "dtype": "float64", "init_c0": 21.0,
                               "init_alpha": 0.05, "gradient": m}, progress=False) for m in ("forward", "reverse")}
@@ -78,6 +79,7 @@ def test_forward_and_reverse_gradients_give_the_same_descent():
         assert runs["forward"]["recovered"][k] == pytest.approx(runs["reverse"]["recovered"][k], rel=1e-9)
 
 
+@pytest.mark.x64  # dtype float64: descents equal to 1e-9
 def test_an_overflowing_neighbour_list_is_grown_and_the_run_taken_again(monkeypatch):
     """A list sized too small (0.6 x what the probe runs needed) overflows: the calibration grows it, recompiles
     and repeats the run, so no iteration is skipped and the descent equals the one on a list that fits."""

@@ -12,13 +12,12 @@ from jaxsph import neighbors as nb
 from jaxsph.config import override
 from jaxsph.scenes import dam_break
 
-pytestmark = pytest.mark.x64  # float64 throughout (tests/conftest.py)
-
 N_STEPS = 200
 
 
 @pytest.fixture(scope="module")
 def problem():
+    """float64 arrays: only for x64-marked tests."""
     cfg = override(dam_break.DamBreakConfig(), {"dp": 0.05715 / 8, "dtype": "float64"})
     s = dam_break.build(cfg)
     observe = G.observer(s, probes=[[0.5 * cfg.dp, 0.2 * s.meta["H"]], [0.5 * s.meta["a"], 0.5 * cfg.dp]])
@@ -32,6 +31,7 @@ def problem():
     return s, observe, nbrs, loss_of_obs, theta
 
 
+@pytest.mark.x64  # the float64 dam break of `problem` (AD = FD, equalities to 1e-9)
 def test_initial_state_matches_scene(problem):
     s, *_ = problem
     st = G.initial_state(s, s.params)
@@ -39,6 +39,7 @@ def test_initial_state_matches_scene(problem):
     np.testing.assert_allclose(np.asarray(st.rho), np.asarray(s.state0.rho), rtol=1e-12)
 
 
+@pytest.mark.x64  # the float64 dam break of `problem` (AD = FD, equalities to 1e-9)
 def test_ad_matches_central_fd(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, with_aux=True)
@@ -69,6 +70,7 @@ def test_ad_matches_central_fd(problem):
         assert float(gf[k]) == pytest.approx(float(g[k]), rel=1e-8), k
 
 
+@pytest.mark.x64  # the float64 dam break of `problem` (AD = FD, equalities to 1e-9)
 def test_checkpointed_equal_plain_and_truncation(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     th = {"c0": theta["c0"], "alpha": theta["alpha"]}
@@ -113,6 +115,7 @@ def _count_in_scans(jaxpr, primitive, reverse=None, inside=False):
     return n
 
 
+@pytest.mark.x64  # the float64 dam break of `problem` (AD = FD, equalities to 1e-9)
 def test_per_step_checkpointing_does_not_recompute_the_neighbour_update(problem):
     """With checkpoint="step" only the physics step is rematerialised: the neighbour update (a cond whose
     rebuild branch sorts the particles into cells) is in the forward scan alone, not in the backward scan;
@@ -136,6 +139,7 @@ def test_per_step_checkpointing_does_not_recompute_the_neighbour_update(problem)
         R._remat_body = remat_body
 
 
+@pytest.mark.x64  # the float64 dam break of `problem` (AD = FD, equalities to 1e-9)
 def test_grad_of_vmap_equals_vmap_of_grad(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     n = 100  # the vmapped gradient is the costly compile; the identity does not depend on the horizon
@@ -160,6 +164,7 @@ def test_windowed_mse():
                                                                    + np.mean(np.arange(4.0, 8.0) ** 2)))
 
 
+@pytest.mark.x64  # the float64 dam break of `problem` (AD = FD, equalities to 1e-9)
 def test_auto_checkpoint_picks_the_fastest_option_that_fits(problem):
     from jaxsph.run import checkpoint_costs, choose_checkpoint, reverse_memory
     s, observe, nbrs, _, _ = problem
@@ -177,6 +182,7 @@ def test_auto_checkpoint_picks_the_fastest_option_that_fits(problem):
     assert pick(costs["step"]["bytes"] - 1) == "nested"
 
 
+@pytest.mark.x64  # the float64 dam break of `problem` (AD = FD, equalities to 1e-9)
 def test_an_overflowed_list_gives_a_nan_loss_not_a_wrong_one(problem):
     """A list too small for the run drops neighbours: without aux the loss and its gradient are NaN; with aux the
     flag is set."""
