@@ -20,7 +20,7 @@ coefficient (traced, so vmap/grad over e work):
 - ``linear``: the clipped spring-dashpot has the closed form (Schwager & Poeschel 2007, Granular Matter 9, 465)
   e(zeta) = exp(-2 zeta arccos(zeta) / sqrt(1 - zeta^2))   (zeta < 1; arccosh, sqrt(zeta^2 - 1) above 1,
   e(1) = exp(-2)); the contact ends where the force vanishes, at omega t = pi - 2 arctan(zeta / sqrt(1 - zeta^2)).
-  The table is this formula on 2 001 points, zeta in [1e-6, 1e6] (e down to 2.5e-13), built at import.
+  The table is this formula at zeta = 0 and 2 001 points in [1e-6, 1e6] (e down to 2.5e-13), built at import.
 - ``hertz``: no closed form; the table ``jaxsph/data/restitution_hertz.csv`` (401 rows, a in [0, 12], e down to
   0.0055) holds the ODE solve of ``measured_restitution`` (scipy DOP853, rtol 1e-11), read at import.
   Regenerate it with ``python -m jaxsph.dem.contact --write-table`` (about 15 s).
@@ -119,7 +119,7 @@ def linear_restitution(zeta):
     """Closed-form measured e of the clipped linear spring-dashpot for damping ratio ``zeta`` >= 0 (numpy).
 
     e = exp(-2 zeta g(zeta)), g = arccos(zeta) / sqrt(1 - zeta^2) (zeta < 1), arccosh(zeta) / sqrt(zeta^2 - 1)
-    (zeta > 1), g = 1 - (zeta - 1) / 3 within 1e-6 of 1 (Schwager & Poeschel 2007, eqs. 20 and 25).
+    (zeta > 1), g = 1 - (zeta - 1) / 3 within 1e-6 of 1 (Schwager & Poeschel 2007, Granular Matter 9, 465).
     """
     z = np.asarray(zeta, np.float64)
     u = z - 1.0
