@@ -23,8 +23,8 @@ coefficient (traced, so vmap/grad over e work):
   The table is this formula at zeta = 0 and 2 001 points in [1e-6, 1e6] (e down to 2.5e-13), built at import.
 - ``hertz``: no closed form; the table ``jaxsph/data/restitution_hertz.csv`` (401 rows, a in [0, 12], e down to
   0.0055) holds the ODE solve of ``measured_restitution`` (scipy DOP853, rtol 1e-11), read at import.
-  Regenerate it with ``python -m jaxsph.dem.contact --write-table`` (401 solves: 95 s on 2 shared cores; the
-  rows came back equal to 1.1e-11 relative).
+  Regenerate it with ``python -m jaxsph.dem.contact --write-table`` (401 solves, 95 s on 2 shared cores; a
+  fresh solve reproduces the stored rows to 1.1e-11 relative).
 A concrete e outside a table's range is refused (``check_restitution``); a traced e is clamped to the range.
 With ``damping="formula"`` the textbook formulas are used unchanged.
 """
