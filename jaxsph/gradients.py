@@ -406,6 +406,9 @@ def _main(argv=None):
     m.add_argument("--params", default="c0,alpha", help="comma-separated SPHParams fields to differentiate")
     m.add_argument("--repeats", type=int, default=1, help="timed runs (the fastest is reported; gradient: one fewer)")
     a = ap.parse_args(argv)
+    if a.dtype == "float64":  # a command line: switch x64 on before any array (the library only refuses)
+        from jaxsph import enable_x64
+        enable_x64()
     print(json.dumps(benchmark(a.checkpoint, a.dp_frac, a.steps, a.mode, a.dtype, a.gradient,
                                tuple(a.params.split(",")), a.repeats)))
 

@@ -71,11 +71,14 @@ def plots(res: dict, stem: str):
 
 
 def run_experiment(name: str, sets: list, out_stem: str | None = None):
-    from jaxsph.calibrate import calibrate_eos
-    from jaxsph.config import parse_sets
+    from jaxsph import enable_x64
+    from jaxsph.calibrate import CalibrationConfig, calibrate_eos
+    from jaxsph.config import override, parse_sets
     from jaxsph.io.atomic import write_json
     ov = parse_sets(sets)
     ov.setdefault("experiment", name)
+    if override(CalibrationConfig(), ov).dtype == "float64":  # the default: x64 on before any array
+        enable_x64()
     res = calibrate_eos(ov, progress=True)
     stem = out_stem or f"calibrate_{name}"
     write_json(RESULTS / f"{stem}.json", res)
