@@ -3,6 +3,11 @@
 Every subcommand takes ``--set key=value`` (repeatable), ``--config FILE`` (TOML; --set overrides it),
 ``--out DIR`` and ``--json`` (exactly one JSON object on stdout; progress and logs go to stderr).  Bad input
 exits with code 2 and one line naming the field and what is allowed, and writes nothing.
+
+Precision: JAX starts in float32 and the library refuses ``dtype = float64`` while x64 is off.  The CLI switches
+x64 on (``jaxsph.enable_x64()``) before a command builds any array when its resolved settings ask for float64:
+``--set dtype=float64`` (or ``dtype`` in ``--config``), or a scene whose default dtype is float64 (dem_impact,
+dem_bounce, calibrate eos).
 """
 
 from __future__ import annotations
@@ -127,6 +132,12 @@ def _config_class(mod):
                 and v.__module__ == mod.__name__)
 
 
+def _x64_for(cfg):
+    """Switch x64 on if the resolved config ``cfg`` asks for float64 (called before the command builds arrays)."""
+    if getattr(cfg, "dtype", None) == "float64":
+        enable_x64()
+
+
 def resolve_config(scene, overrides):
     """The scene's config with overrides applied (validated): raises ConfigError."""
     mod = _sph_module(scene)
@@ -161,12 +172,12 @@ def cmd_run(args):
     if scene not in SPH_SCENES + DEM_SCENES:
         raise ConfigError(f"scene: unknown '{scene}', allowed: {', '.join(SPH_SCENES + DEM_SCENES)}")
     ov = _overrides(args)
+    mod, cfg = resolve_config(scene, ov)
+    _x64_for(cfg)
     if scene == "waterfall":
-        resolve_config(scene, ov)
         return run_waterfall(ov, Path(args.out) if args.out else Path("runs/waterfall"), progress=not (args.json or args.quiet),
                              n_frames=args.frames if resume else 22, resume=resume, gif=args.animate)
     if scene in DEM_SCENES:
-        mod, cfg = resolve_config(scene, ov)
         if scene == "dem_pile":
             out = Path(args.out) if args.out else Path("runs/dem_pile")
             return dv.run_dem_pile(ov, progress=not (args.json or args.quiet), out_dir=out, frames=args.frames, resume=resume,
@@ -174,7 +185,6 @@ def cmd_run(args):
         if scene == "dem_impact":
             return dv.validate_dem_impact(overrides=ov)
         return dv.sweep_dem_bounce([cfg.restitution], ov)
-    mod, cfg = resolve_config(scene, ov)
     setup = mod.build(cfg)
     out = Path(args.out) if args.out else Path("runs") / scene
     return run_sph(scene, cfg, setup, out, progress=not (args.json or args.quiet), frames=args.frames, resume=resume,
@@ -211,6 +221,7 @@ def cmd_validate(args):
     cases = dict(v.CASES)
 
     def dem_impact(overrides=None, progress=False):
+        _x64_for(resolve_config("dem_impact", overrides or {})[1])
         return validate_dem_impact(overrides=overrides)
     cases["dem_impact"] = dem_impact
 
@@ -231,7 +242,7 @@ def cmd_validate(args):
     if args.case not in cases:
         raise ConfigError(f"case: unknown '{args.case}', allowed: {', '.join(cases)}, all")
     if args.case in v.CASES:
-        resolve_config(args.case, ov)
+        _x64_for(resolve_config(args.case, ov)[1])
     return cases[args.case](ov, progress=not (args.json or args.quiet))
 
 
@@ -252,6 +263,7 @@ def cmd_sweep(args):
     if args.scene == "waterfall":
         heights = _floats("heights", "0.35,0.45,0.55" if args.heights is None else args.heights)
         _, cfg = resolve_config("waterfall", ov)
+        _x64_for(cfg)
         if args.batching == "map" and not args.no_autodiff:
             raise ConfigError("--batching: invalid value 'map' with autodiff, allowed: vmap, auto (or add --no-autodiff)")
         return sweep_waterfall(heights, ov, Path(args.out) if args.out else Path("runs/waterfall_sweep"),
@@ -260,6 +272,7 @@ def cmd_sweep(args):
         es = _floats("restitution", "0.1,0.3,0.5,0.7,0.9" if args.restitution is None else args.restitution)
         if any(not 0.01 <= e <= 1 for e in es):
             raise ConfigError(f"--restitution: values must be in [0.01, 1], got {args.restitution!r}")
+        _x64_for(resolve_config("dem_bounce", ov)[1])
         return sweep_dem_bounce(es, ov)
     raise ConfigError(f"scene: unknown '{args.scene}' for sweep, allowed: waterfall, dem_bounce")
 
@@ -268,8 +281,7 @@ def cmd_calibrate(args):
     if args.what != "eos":
         raise ConfigError(f"what: unknown '{args.what}', allowed: eos")
     cfg = override(CalibrationConfig(), _overrides(args))
-    if cfg.dtype == "float64":  # the library does not switch x64 itself; the command line does, for this setting
-        enable_x64()
+    _x64_for(cfg)
     return calibrate(cfg, progress=not (args.json or args.quiet))
 
 
@@ -346,6 +358,8 @@ def main(argv=None):
         args = parser.parse_args(argv)
         if not getattr(args, "fn", None):
             raise UsageError("a subcommand is required: run, sweep, validate, calibrate, study, bench")
+        if parse_sets(args.set).get("dtype") == "float64":  # before any array: bench and study take it too
+            enable_x64()
         t0 = time.perf_counter()
         result = args.fn(args)
         if isinstance(result, dict) and "wall_time_s" not in result:

@@ -2,16 +2,14 @@
 whole accepted range e in [0.01, 1], d(rebound)/de by AD against the oracle's derivative and finite differences
 (one vmapped batch)."""
 
-import jax
+import numpy as np
+import pytest
 
-jax.config.update("jax_enable_x64", True)
+from jaxsph.apps.dem_validate import sweep_dem_bounce
+from jaxsph.config import ConfigError, override
+from jaxsph.scenes import dem_bounce as db
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from jaxsph.config import ConfigError, override  # noqa: E402
-from jaxsph.apps.dem_validate import sweep_dem_bounce  # noqa: E402
-from jaxsph.scenes import dem_bounce as db  # noqa: E402
+pytestmark = pytest.mark.x64  # float64 throughout (tests/conftest.py)
 
 ES = [0.01, 0.05, 0.1, 0.3, 0.6, 0.9, 1.0]
 

@@ -12,6 +12,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from jaxsph import enable_x64
 from jaxsph import gradients as G
 from jaxsph.config import override
 from jaxsph.run import REMAT_POLICIES, choose_remat, remat_costs, reverse_memory
@@ -105,6 +106,8 @@ def main(argv=None):
     m.add_argument("--params", default="c0,alpha", help="comma-separated SPHParams fields to differentiate")
     m.add_argument("--repeats", type=int, default=1, help="timed runs (the fastest is reported; gradient: one fewer)")
     a = ap.parse_args(argv)
+    if a.dtype == "float64":  # a command line: switch x64 on before any array (the library only refuses)
+        enable_x64()
     print(json.dumps(benchmark(a.remat, a.dp_frac, a.steps, a.mode, a.dtype, a.gradient,
                                tuple(a.params.split(",")), a.repeats)))
 
