@@ -28,6 +28,7 @@ from jaxsph.scenes import dem_bounce as db
 from jaxsph.scenes import dem_impact as di
 from jaxsph.scenes import dem_pile as dp
 from jaxsph.sharding import mesh_for, n_devices, shard_batch, unpad
+from jaxsph.config import ConfigError
 
 RESTITUTIONS = (0.2, 0.4, 0.6, 0.8, 0.98)
 
@@ -138,7 +139,6 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
     setup = db.build(cfg)
     es = np.asarray([float(e) for e in restitutions])
     if np.any(es < db.E_MIN) or np.any(es > 1.0):
-        from jaxsph.config import ConfigError
         raise ConfigError(f"restitution: values must be in [{db.E_MIN}, 1], got {es.tolist()}")
     h = min(fd_step, 0.5 * float(np.min(es)), 0.5 * float(np.min(1.0 - es)) if np.all(es < 1) else fd_step)
     members = np.concatenate([es, es + h, es - h])

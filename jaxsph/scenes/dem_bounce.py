@@ -22,6 +22,7 @@ from jaxsph.dem import walls as wl
 from jaxsph.dem.step import Consts, DEMParams, DEMPhysics, choose_dt, initial_state, make_model
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.scenes.common import Setup, check_dtype
+from scipy.integrate import solve_ivp
 
 E_MIN = 0.01  # smallest restitution the sweep accepts: below it the rebound is mostly set by gravity in the contact
 
@@ -107,9 +108,7 @@ def rebound_oracle(cfg: DemBounceConfig, e: float) -> float:
     restitution); gravity lowers it, by more as e falls: the contact lasts about t_c while the rebound speed is
     e v_imp, so the loss is of order g t_c / (e v_imp) (-0.54 % at e = 0.1, -1.7 % at e = 0.05, -22 % at e = 0.01
     for the default sphere).  The impulse law has no contact duration: e^2 exactly."""
-    import math
 
-    from scipy.integrate import solve_ivp
     if cfg.contact_law == "impulse":
         return float(e) ** 2
     R, g, h0 = cfg.radius, cfg.g, cfg.height
