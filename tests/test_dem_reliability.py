@@ -15,6 +15,7 @@ from jaxsph.dem import step as ds
 from jaxsph.flags import Flag, SimulationError
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.run import simulate
+from jaxsph.scenes.common import Setup
 
 R = 0.005
 E, NU, RHO = 1e7, 0.3, 2500.0
@@ -23,7 +24,7 @@ E, NU, RHO = 1e7, 0.3, 2500.0
 def _simulate(model, p, s0, c, n):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return simulate(model, p, s0, c, n, progress=False, chunk=25)
+        return simulate(Setup(model, p, s0, c, n, {}), progress=False, chunk=25)
 
 
 def star(max_contacts):
