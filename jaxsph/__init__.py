@@ -11,9 +11,21 @@ import jax  # noqa: E402
 
 from jaxsph.flags import Flag, SimulationError  # noqa: E402
 from jaxsph.params import SPHParams  # noqa: E402
-from jaxsph.run import Frames, Remat, Restart, rollout, simulate, sweep  # noqa: E402
 
 __version__ = "0.1.0"
+
+
+# The runner is loaded on first use (``jaxsph.simulate``, ...), not at ``import jaxsph``: importing jax-md starts
+# the XLA backend, and a multi-process job must call ``jax.distributed.initialize`` before that
+# (``jaxsph.apps.sweep_demo``; tests/test_sharding.py runs one).
+_RUNNER = ("Frames", "Remat", "Restart", "rollout", "simulate", "sweep")
+
+
+def __getattr__(name):
+    if name in _RUNNER:
+        import jaxsph.run
+        return getattr(jaxsph.run, name)
+    raise AttributeError(f"module 'jaxsph' has no attribute {name!r}")
 
 
 def enable_x64(on: bool = True):

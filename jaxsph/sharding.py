@@ -50,7 +50,6 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxsph import neighbors as nb
 
 BATCH_AXIS = "batch"
 
@@ -164,6 +163,9 @@ def agree_capacity(fn, pos_local, spec, nbrs_local):
 
     ``max_occupancy`` and ``cell_list_capacity`` are static: they fix the array shapes of the compiled program,
     which must be the same in every process."""
+    # jax-md is imported here, on first use: importing it starts the XLA backend, and a multi-process job must
+    # call jax.distributed.initialize before that (this module is imported before the initialisation)
+    from jaxsph import neighbors as nb
 
     cell = nbrs_local.cell_list_capacity
     mine = np.asarray([nbrs_local.max_occupancy, -1 if cell is None else cell], np.int64)

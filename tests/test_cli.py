@@ -82,12 +82,12 @@ def test_the_library_refuses_float64_while_x64_is_off():
 @pytest.mark.x64
 def test_the_cli_switches_x64_on_for_float64(tmp_path, capsys):
     """``--set dtype=float64`` switches x64 on at argument parsing: the scene build gets past the dtype check to
-    the next refusal (a spacing too coarse for one particle).  The dem_bounce case of the bad-input test does the
+    the next refusal (a spacing too coarse for one particle row).  The dem_bounce case of the bad-input test does the
     same for a scene whose default dtype is float64 (its refusal is the restitution, not the dtype)."""
     jax.config.update("jax_enable_x64", False)
     code, out, err = jaxsph(capsys, "run", "hydrostatic", "--set", "dtype=float64", "--set", "dp=5", "--out",
                             tmp_path / "h", "--json")
-    assert code == 2 and "dp: too coarse" in one_error_line(err) and "enable_x64" not in err
+    assert code == 2 and "holds under 1 particle row" in one_error_line(err) and "enable_x64" not in err
     assert jax.config.jax_enable_x64 and jnp.zeros(1).dtype == jnp.float64
     assert not (tmp_path / "h").exists()
 

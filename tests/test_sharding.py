@@ -34,7 +34,7 @@ FOUR_DEVICES = textwrap.dedent("""
 
     def run(scale, shard):
         setup, p, s, c = sweep_demo.demo_inputs(scale)
-        r = simulate_fixed(setup.model, p, s, c, setup.n_steps, observe=front_observer(setup), batched=True,
+        r = simulate_fixed(setup._replace(params=p, state0=s, consts=c), observe=front_observer(setup), batched=True,
                            shard=shard)
         return setup, r
 

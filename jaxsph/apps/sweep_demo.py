@@ -7,6 +7,9 @@ devices) or over a ``jax.distributed`` job (see ``jaxsph.sharding``)::
 (``--auto``: ``jax.distributed.initialize()`` detects SLURM / Open MPI / Kubernetes settings itself.)  On CPU
 the cross-process collectives go through gloo (``jax_cpu_collectives_implementation``).  Without
 ``--coordinator`` / ``--auto`` the demo runs in this process only, sharded over its local devices.
+
+The scene, the neighbour lists and the runner are imported inside the functions, after ``main`` has called
+``jax.distributed.initialize``: importing jax-md starts the XLA backend, which must come after it.
 """
 
 from __future__ import annotations
@@ -22,11 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental import multihost_utils
 
-from jaxsph import neighbors as nb
 from jaxsph.config import override
-from jaxsph.run import batched_rollout, simulate_fixed
-from jaxsph.scenes import dam_break
-from jaxsph.scenes.dam_break import front_observer
 from jaxsph.sharding import agree_capacity, batch_mesh, from_process_local, gather, local_rows, mesh_for, n_devices, pad_count, unpad
 
 DEMO_OVERRIDES = {"dp": str(0.05715 / 6), "t_end": "0.01"}  # a 6 x 12 particle dam break, ~60 steps
@@ -35,7 +34,7 @@ DEMO_OVERRIDES = {"dp": str(0.05715 / 6), "t_end": "0.01"}  # a 6 x 12 particle 
 def demo_inputs(c0_scale: Sequence[float], overrides: Optional[dict] = None, members: Optional[Sequence[int]] = None):
     """(setup, params_b, state_b, consts_b) of the demo sweep: the dam break with sound speed c0 = scale x the
     scene's c0, stacked over ``members`` (indices into ``c0_scale``; default all)."""
-
+    from jaxsph.scenes import dam_break
     setup = dam_break.build(override(dam_break.DamBreakConfig(), {**DEMO_OVERRIDES, **dict(overrides or {})}))
     members = range(len(c0_scale)) if members is None else members
     scale = jnp.asarray([float(c0_scale[m]) for m in members], setup.params.c0.dtype)
@@ -61,7 +60,9 @@ def demo_result(c0_scale, setup, state, obs, health, n_dev: int, n_proc: int = 1
 def run_demo(c0_scale: Sequence[float], overrides: Optional[dict] = None, shard: Optional[bool] = None) -> dict:
     """The demo sweep in this process: ``simulate_fixed(batched=True, shard=shard)`` over the sound speeds."""
     setup, p, s, c = demo_inputs(c0_scale, overrides)
-    state, obs, health, _ = simulate_fixed(setup.model, p, s, c, setup.n_steps, observe=front_observer(setup),
+    from jaxsph.run import simulate_fixed
+    from jaxsph.scenes.dam_break import front_observer
+    state, obs, health, _ = simulate_fixed(setup._replace(params=p, state0=s, consts=c), observe=front_observer(setup),
                                            batched=True, shard=shard)
     return demo_result(c0_scale, setup, state, obs, health, n_devices(mesh_for(shard)))
 
@@ -72,6 +73,9 @@ def run_demo_multiprocess(c0_scale: Sequence[float], overrides: Optional[dict] =
 
     Every process must call it with the same arguments.  Neighbour lists are sized as in ``simulate_fixed``
     (worst member, ``headroom`` x), here per process and then agreed; on overflow all processes grow theirs."""
+    from jaxsph import neighbors as nb
+    from jaxsph.run import batched_rollout
+    from jaxsph.scenes.dam_break import front_observer
     mesh = batch_mesh()
     B = len(c0_scale)
     n_pad = pad_count(B, n_devices(mesh))
