@@ -32,8 +32,8 @@ from jaxsph.config import ConfigError
 from jaxsph.io.restart import read_restart, write_restart
 from jaxsph.run.batched import batched_rollout
 from jaxsph.run.body import Carry, body_fn, initial_carry, overflowed
-from jaxsph.run.health import FATAL_DEFAULT, Health, healthy, raise_on
-from jaxsph.run.remat import Remat, as_remat, default_memory_budget_gb
+from jaxsph.run.health import FATAL_DEFAULT, Health, raise_on
+from jaxsph.run.remat import Remat, as_remat
 from jaxsph.run.pure import rollout
 from jaxsph.sharding import mesh_for, shard_batch, unpad
 
@@ -291,5 +291,3 @@ def _load_restart(path, template: Carry, fn, spec):
     carry = Carry(state, nbrs, health, jnp.asarray(z["k"]), jnp.zeros((), bool))
     return carry, ([obs] if obs else []), int(z["regrows"])
 
-
-__all__ = ["Frames", "Restart", "RunResult", "simulate", "simulate_fixed", "default_memory_budget_gb", "healthy"]
