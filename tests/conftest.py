@@ -8,11 +8,39 @@ fails: neither a test nor the library may flip it for the tests that follow.
 """
 
 import os
+import shutil
+import tempfile
+import uuid
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+# The suite is compile-bound (a whole-run gradient compiles for 5-7 s and runs for under 1 s), and its tests,
+# the processes it starts (CLI, resume, sharding, notebooks) and the pytest-xdist workers compile many of the
+# same programs.  One persistent compilation cache per test run, shared by all of them through the environment,
+# compiles each program once.  A run's cache starts empty and is removed at its end, so no test sees another
+# run's programs; set JAX_COMPILATION_CACHE_DIR to keep one between runs.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    # set before pytest-xdist starts its workers, which inherit it (and so do not own it)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = os.path.join(tempfile.gettempdir(), f"jaxsph-tests-{uuid.uuid4().hex}")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+
+# XLA's CPU compiler with the legacy elemental emitters at LLVM optimisation level 1 compiles a whole-run gradient
+# in 2.7 s instead of 6.2 s and runs the dam break as fast (1.5 vs 1.6 s for 1 109 steps; level 0 would run it 7x
+# slower): the suite is compile-bound, users' runs are not, so only the tests use it.  Set
+# JAXSPH_TEST_XLA_DEFAULTS=1 to test with XLA's defaults (the flags users get).
+TEST_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=1"
+if not os.environ.get("JAXSPH_TEST_XLA_DEFAULTS") and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The run's own compilation cache is removed by the process that created it (not by xdist workers)."""
+    if _OWN_CACHE:
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 
 
 def _x64_phase(item):

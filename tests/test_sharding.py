@@ -89,7 +89,11 @@ def test_padding_helpers():
 
 
 def _env(n_devices):
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices}", JAX_PLATFORMS="cpu")
+    """The device count added to the suite's XLA flags (tests/conftest.py), without jaxsph's own flag, which the
+    child's ``import jaxsph`` must append itself."""
+    inherited = [f for f in os.environ.get("XLA_FLAGS", "").split() if "ynn_fusion" not in f]
+    flags = " ".join(inherited + [f"--xla_force_host_platform_device_count={n_devices}"])
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     env.pop("JAXSPH_NO_XLA_FLAGS", None)
     return env
 
