@@ -222,6 +222,31 @@ def error_vs_runtime(_arg: str) -> str:
             f"(reduced: `jaxsph study error-vs-runtime --quick --json`).")
 
 
+# ------------------------------------------------------------------------------------------- convergence
+def convergence(rel: str) -> str:
+    d = _json(rel)
+    rows = []
+    for case, c in d["cases"].items():
+        orders = iter(c["observed_order"])
+        for k, r in enumerate(c["rows"]):
+            order = None if k == 0 else next(orders)
+            extra = ""
+            if "error_shifted" in r:
+                extra = f"shifted {_pct(r['error_shifted'])} at {r['time_shift_T']:.3g}"
+            elif "peak_error" in r:
+                extra = f"peak {r['peak_error']:+.0%}, arrival {r['arrival_error']:+.1%}"
+            elif "error_incompressible" in r:
+                extra = f"vs ρ₀g(H−y): {_pct(r['error_incompressible'])}"
+            if r.get("failed"):
+                extra = f"stopped: {r['failed']}"
+            rows.append([case, _g(r["dp"]), _pct(r["error"]) if r["n_steps"] else "—", _g(order, 2), extra,
+                         f"{_g(r['n_particles'])} × {_g(r['n_steps'])}", _g(r["wall_time_s"], 2)])
+    table = _table(["case", "dp (m)", "error", "order", "also", "particles × steps", "wall (s)"], rows)
+    return (f"{table}\n\nOrder: log₂(e_coarse / e_fine) against the row above.  {provenance(rel)} Regenerate with "
+            f"`jaxsph study convergence{' --quick' if d.get('quick') else ''} --out studies/results` "
+            f"({d['study_wall_time_s']:.0f} s).")
+
+
 # ----------------------------------------------------------------------------------------------- stability
 def stability(_arg: str) -> str:
     rel = "studies/results/stability.json"
@@ -256,7 +281,8 @@ def settings(name: str) -> str:
 
 
 RENDER = {"settings": settings, "validation": validation, "bench": bench, "error-vs-runtime": error_vs_runtime,
-          "stability": stability, "provenance": provenance, "waterfall-heights": waterfall_heights}
+          "stability": stability, "provenance": provenance, "waterfall-heights": waterfall_heights,
+          "convergence": convergence}
 
 
 # ------------------------------------------------------------------------------------------------ mkdocs hooks

@@ -24,6 +24,7 @@ from pathlib import Path
 import tomllib
 
 from jaxsph import enable_x64
+from jaxsph.apps import convergence
 from jaxsph.apps import dem_validate as dv
 from jaxsph.apps import studies
 from jaxsph.apps import validate as v
@@ -292,7 +293,9 @@ def cmd_study(args):
         return studies.error_vs_runtime(quick=args.quick, out_dir=out, log=log)
     if args.name == "stability":
         return studies.stability(quick=args.quick, out_dir=out, log=log)
-    raise ConfigError(f"study: unknown '{args.name}', allowed: error-vs-runtime, stability")
+    if args.name == "convergence":
+        return convergence.convergence(quick=args.quick, overrides=_overrides(args), out_dir=out, log=log)
+    raise ConfigError(f"study: unknown '{args.name}', allowed: error-vs-runtime, stability, convergence")
 
 
 def cmd_bench(args):

@@ -114,7 +114,7 @@ def soft_front(setup, temperature: Optional[float] = None):
 
 def pressure_probe(setup, points):
     """SPH-interpolated pressure (Pa) at fixed ``points`` (P, dim) in scene coordinates (m, relative to the
-    tank's inner corner): sum_j W(|x - x_j|) P_j / sum_j W(|x - x_j|) over fluid particles, 0 where no fluid
+    tank's inner corner): sum_j W(|x - x_j|) P_j / sum_j W(|x - x_j|) over fluid particles, P_atm where no fluid
     particle is within the kernel support."""
     ph = setup.model.physics
     kern = get_kernel(ph.kernel)
@@ -130,5 +130,5 @@ def pressure_probe(setup, points):
         r = jnp.sqrt(jnp.sum(d * d, -1) + 1e-30)
         w = jnp.where(fluid[None, :], kern.w(r, h, dim), 0.0)
         ws = jnp.sum(w, 1)
-        return jnp.sum(w * prs[None, :], 1) / jnp.where(ws > 0, ws, 1.0) * (ws > 0)
+        return jnp.where(ws > 0, jnp.sum(w * prs[None, :], 1) / jnp.where(ws > 0, ws, 1.0), params.p_atm)
     return probe

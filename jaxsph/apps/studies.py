@@ -1,9 +1,11 @@
-"""Studies of issue 6: error against run time, and stability on stiff and extreme cases.
+"""Studies: error against run time, and stability on stiff and extreme cases.
 
 ``error_vs_runtime(quick)`` sweeps resolution (spacings sqrt(2) apart) and the time-step factor in float32 and
-float64 for the hydrostatic tank, Poiseuille, the dam break (and the DEM impact when available), recording
-error, wall time without compilation, compile time, particle count and steps; it marks the Pareto front and the
-observed convergence order.  ``stability(quick)`` runs the stiff and extreme cases and records how each ends.
+float64 for the hydrostatic tank, Poiseuille, the dam break, the Buchner far-wall pressure and the DEM impact,
+recording error, wall time without compilation, compile time, particle count and steps; it marks the Pareto
+front and the observed convergence order.  Each case's ``error`` is the metric of ``jaxsph.apps.convergence``;
+the dam break's is without a time shift (``error_shifted`` and ``time_shift_T``: the best shift in [0, 0.2]).
+``stability(quick)`` runs the stiff and extreme cases and records how each ends.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph.apps import convergence
 from jaxsph.apps import validate as v
 from jaxsph.apps.dem_validate import validate_dem_impact
 from jaxsph.apps.dem_stability import stability_rows
@@ -36,12 +39,26 @@ def _sph_cases(quick):
     spacings = {"hydrostatic": [0.04, 0.04 / 2**0.5, 0.02, 0.02 / 2**0.5],
                 "poiseuille": [1e-3 / k for k in (10, 14, 20, 28)],
                 "dam_break": [0.05715 / k for k in (10, 14, 20, 28)]}
+    spacings["buchner_pressure"] = [convergence.BUCHNER_H / k for k in (10, 14, 20, 28)]
     fns = {"hydrostatic": v.validate_hydrostatic, "poiseuille": v.validate_poiseuille,
-           "dam_break": v.validate_dam_break}
-    extra = {"hydrostatic": {}, "poiseuille": {"t_end": "0.5"}, "dam_break": {}}
+           "dam_break": v.validate_dam_break, "buchner_pressure": _buchner}
+    extra = {"hydrostatic": {}, "poiseuille": {"t_end": "0.5"}, "dam_break": {}, "buchner_pressure": {}}
     if quick:
         spacings = {k: s[:2] for k, s in spacings.items()}
     return spacings, fns, extra
+
+
+def _buchner(overrides):
+    """The Buchner far-wall pressure case of the convergence study at ``overrides["dp"]``."""
+    ov = {k: x for k, x in overrides.items() if k != "dp"}
+    return convergence.pressure_row("buchner_pressure", float(overrides["dp"]), ov)[0]
+
+
+def _error_fields(name, r):
+    """The row's ``error``: the dam break's without a time shift, with the best shift in [0, 0.2] beside it."""
+    if name == "dam_break":
+        return dict(error=r["error_without_shift"], error_shifted=r["error"], time_shift_T=r["time_shift_T"])
+    return dict(error=r["error"])
 
 
 def pareto(points):
@@ -91,7 +108,7 @@ def error_vs_runtime(quick=False, overrides=None, out_dir=None, log=print):
                     t0 = time.perf_counter()
                     try:
                         r = fns[name](ov)
-                        rows.append(dict(dp=dp, dt_factor=f, dtype=dtype, error=r["error"],
+                        rows.append(dict(dp=dp, dt_factor=f, dtype=dtype, **_error_fields(name, r),
                                          wall_time_s=r["wall_time_s"], compile_time_s=r["compile_time_s"],
                                          n_particles=r["n_particles"], n_steps=r["n_steps"]))
                     except (SimulationError, ConfigError) as e:

@@ -41,21 +41,28 @@ def _result(case, metric, error, tol, setup, res, **extra):
 
 
 def validate_hydrostatic(overrides=None, progress=False):
+    """Max |P - P_ref(y)| / (rho0 g H) over the fluid below the top two rows after 1 s at rest; P_ref is the
+    weakly compressible profile of the same mass (``hydrostatic.compressible_pressure``), and
+    ``error_incompressible`` the same against P_atm + rho0 g (H - y)."""
     cfg = override(hydrostatic.HydrostaticConfig(alpha=0.1, dp=0.02), overrides or {})
     s = hydrostatic.build(cfg)
     res = simulate(s, progress=progress)
     f = np.asarray(s.consts.is_fluid)
     rho = np.asarray(res.state.rho)[f]
-    prs = np.asarray(eos.pressure(s.model.physics.eos, rho, s.params))
-    y = np.asarray(res.state.pos)[f, 1] - s.meta["origin"][1]
+    prs = np.asarray(eos.pressure(s.model.physics.eos, rho, s.params), float)
+    y = np.asarray(res.state.pos, float)[f, 1] - s.meta["origin"][1]
     H = s.meta["depth"]  # the lattice's free surface (depth rounded down to whole rows)
     scale = cfg.rho0 * cfg.g * H
-    below = y < H - 2 * cfg.dp
-    err = float(np.max(np.abs(prs[below] - cfg.rho0 * cfg.g * (H - y[below]))) / scale)
+    D = hydrostatic.compressible_depth(s.model.physics.eos, s.params, H)
+    below = y < D - 2 * cfg.dp
+    p_ref = hydrostatic.compressible_pressure(s.model.physics.eos, s.params, H, y[below])
+    err = float(np.max(np.abs(prs[below] - p_ref)) / scale)
+    err_inc = float(np.max(np.abs(prs[below] - cfg.p_atm - cfg.rho0 * cfg.g * (H - y[below]))) / scale)
     vmax = float(np.max(np.linalg.norm(np.asarray(res.state.vel)[f], axis=1)))
     vlim = 0.01 * math.sqrt(cfg.g * cfg.depth)
-    out = _result("hydrostatic", "max |P - rho0 g (H - y)| / (rho0 g H) below the top two rows", err, 0.02, s, res,
-                  v_max=vmax, v_max_tolerance=vlim)
+    out = _result("hydrostatic", "max |P - P_ref(y)| / (rho0 g H) below the top two rows, P_ref the weakly "
+                  "compressible profile of the same mass", err, 0.02, s, res, v_max=vmax, v_max_tolerance=vlim,
+                  error_incompressible=err_inc, surface_depth_m=D)
     out["passed"] = bool(err < 0.02 and vmax < vlim)
     return out
 

@@ -26,6 +26,7 @@ class SPHSettings:
     c0: Optional[float] = setting(None, "m/s", 0.0, None, "sound speed (auto: 10 x the reference speed)")
     c0_factor: float = setting(10.0, "-", 0.0, None, "auto sound speed = c0_factor x reference speed")
     gamma: float = setting(7.0, "-", 0.0, None, "Tait exponent")
+    p_atm: float = setting(0.0, "Pa", 0.0, None, "background pressure P_atm of the EOS (001 eq. 16)", lo_open=False)
     eos: str = setting("tait", choices=("tait", "linear"), doc="equation of state")
     kernel: str = setting("cubic", choices=("cubic", "cubic_h", "wendland_c2", "quintic"), doc="kernel")
     h_factor: float = setting(1.3, "-", 0.5, 3.0, "smoothing length h = h_factor dp")
@@ -68,7 +69,7 @@ def params_from(cfg: SPHSettings, physics: Physics, v_ref: float, **kw):
     nu = cfg.nu if physics.viscosity == "laminar" else None
     dt = choose_dt(physics.h, c0, v_ref, cfg.g, nu, cfg.cfl, cfg.dt)
     p = SPHParams(c0=c0, rho0=cfg.rho0, gamma=cfg.gamma, alpha=cfg.alpha, eps_xsph=cfg.eps_xsph, delta=cfg.delta,
-                  nu=cfg.nu, p_atm=0.0, g=cfg.g, body=kw.pop("body", 0.0), wall_coef=cfg.wall_coef, dt=dt)
+                  nu=cfg.nu, p_atm=cfg.p_atm, g=cfg.g, body=kw.pop("body", 0.0), wall_coef=cfg.wall_coef, dt=dt)
     return p._replace(**kw)
 
 
@@ -88,8 +89,10 @@ def n_steps_for(t_end: float, dt: float) -> int:
 
 
 def hydrostatic_density(physics: Physics, p: SPHParams, depth_below_surface):
-    """rho(P = rho0 g d) for the scene's EOS (start in equilibrium)."""
-    return eos.density(physics.eos, p.rho0 * p.g * depth_below_surface, p)
+    """rho(P) with P = P_atm + rho0 g d for the scene's EOS (kg/m^3): a start in equilibrium under a free surface
+    at P_atm.  rho0 g d is the weight (per area) of the lattice above a particle d (m) below the surface, whose
+    particles each carry rho0 dp^dim.  Works on numpy and traced arrays."""
+    return eos.density(physics.eos, p.p_atm + p.rho0 * p.g * depth_below_surface, p)
 
 
 def cast_state(state: State, consts: Consts, params: SPHParams, dtype):

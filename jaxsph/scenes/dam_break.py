@@ -10,7 +10,6 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import eos
 from jaxsph import observables as ob
 from jaxsph.config import setting
 from jaxsph.neighbors import NeighborSpec
@@ -39,6 +38,8 @@ class DamBreakConfig(SPHSettings):
     tank_length: float = setting(6.0, "-", 1.0, None, "tank length in column widths")
     dp: float = setting(0.05715 / 25, "m", 0.0, None, "particle spacing")
     t_end: float = setting(0.24, "s", 0.0, None, "end time (T = t sqrt(2g/a) = 3.1 at 0.24 s for a = 2.25 in)")
+    wall_height: float = setting(1.0, "-", 0.0, None, "tank wall height in column heights (plus two kernel "
+                                 "supports); the run-up on the far wall after impact reaches about 2-3")
 
 
 def build(cfg: DamBreakConfig) -> Setup:
@@ -53,7 +54,7 @@ def build(cfg: DamBreakConfig) -> Setup:
     p = params_from(cfg, ph, v_ref)
     fluid = geometry.lattice([0.0, 0.0], [a, H], cfg.dp)
     fluid_count_error(len(fluid), "column")
-    wall_h = H + 2 * ph.cutoff
+    wall_h = cfg.wall_height * H + 2 * ph.cutoff
     wall, normal = geometry.box_walls([0.0, 0.0], [L, wall_h], cfg.dp, layers)
     margin = layers * cfg.dp + ph.cutoff
     origin = np.array([margin, margin])
@@ -106,7 +107,7 @@ def column_state(setup, params, height=None) -> State:
     y_new = jnp.where(fluid, y0 + y_rel * scale, pos[:, 1])
     pos = pos.at[:, 1].set(y_new)
     depth = jnp.where(fluid, height - y_rel * scale, 0.0)
-    rho = eos.density(setup.model.physics.eos, params.rho0 * params.g * depth, params)
+    rho = hydrostatic_density(setup.model.physics, params, depth)
     rho = jnp.where(fluid, rho, params.rho0)
     if setup.state0.rho is None:
         rho = None

@@ -1,6 +1,7 @@
-"""Hydrostatic tank: water at rest in a box with walls; after settling P(y) = rho0 g (H - y).
+"""Hydrostatic tank: water at rest in a box with walls; after settling P(y) = P_atm + rho0 g (H - y) to first order
+in g H / c0^2 (``compressible_pressure`` gives the weakly compressible profile exactly).
 
-Validation (issue 2): pressure along the depth within 2 % of rho0 g (H - y) below the top two particle rows,
+Validation: pressure along the depth within 2 % of the hydrostatic profile below the top two particle rows,
 and max |v| < 0.01 sqrt(g H).
 """
 
@@ -12,6 +13,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph import eos
 from jaxsph.config import setting
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.scenes import geometry
@@ -80,3 +82,32 @@ def normal_all(is_fluid, wall_normals):
     out = np.zeros((len(is_fluid), wall_normals.shape[1]))
     out[~is_fluid] = wall_normals
     return out
+
+
+def compressible_depth(eos_kind: str, params, H: float) -> float:
+    """Depth D (m) of a weakly compressible column at rest that holds the mass of a column H (m) deep at rho0:
+    int_0^D rho(d) dd = rho0 H with rho(d) from dP/dd = rho g.  Tait: rho/rho0 = (1 + (gamma-1) g d/c0^2)^(1/(gamma-1)),
+    so D = c0^2/((gamma-1) g) ((1 + gamma g H/c0^2)^((gamma-1)/gamma) - 1); linear: rho/rho0 = exp(g d/c0^2), so
+    D = c0^2/g ln(1 + g H/c0^2).  P_atm does not enter (it shifts the pressure, not its gradient)."""
+    g, c2 = float(params.g), float(params.c0) ** 2
+    if eos_kind == "linear":
+        return c2 / g * math.log1p(g * H / c2)
+    gam = float(params.gamma)
+    return c2 / ((gam - 1) * g) * ((1 + gam * g * H / c2) ** ((gam - 1) / gam) - 1)
+
+
+def compressible_pressure(eos_kind: str, params, H: float, y):
+    """Pressure (Pa) at height y (m above the floor) of the weakly compressible column at rest holding the mass of
+    a column H deep at rho0 (``compressible_depth``): P = EOS(rho(D - y)), P_atm at the surface y = D and exactly
+    P_atm + rho0 g H (the weight per area) at the floor.  The incompressible rho0 g (H - y) differs from it by up
+    to about g H / (2 c0^2) of rho0 g H."""
+    D = compressible_depth(eos_kind, params, H)
+    d = np.clip(D - np.asarray(y, float), 0.0, None)
+    g, c2 = float(params.g), float(params.c0) ** 2
+    if eos_kind == "linear":
+        r = np.exp(g * d / c2)
+    else:
+        gam = float(params.gamma)
+        r = (1 + (gam - 1) * g * d / c2) ** (1 / (gam - 1))
+    exact = params._replace(**{k: float(v) for k, v in params._asdict().items()})  # numpy float64 throughout
+    return np.asarray(eos.pressure(eos_kind, float(params.rho0) * r, exact), float)

@@ -46,7 +46,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import eos
 from jaxsph import observables as ob
 from jaxsph.config import ConfigError, setting
 from jaxsph.flags import Flag
@@ -54,7 +53,7 @@ from jaxsph.integrate import choose_dt
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.params import SPHParams
 from jaxsph.scenes.geometry import check_particle_budget
-from jaxsph.scenes.common import Setup, SPHSettings, check_dtype, n_steps_for, physics_from
+from jaxsph.scenes.common import Setup, SPHSettings, check_dtype, hydrostatic_density, n_steps_for, physics_from
 from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
 
@@ -283,7 +282,7 @@ def params_for(cfg: WaterfallConfig, physics, H=None) -> SPHParams:
     H = cfg.height if H is None else H
     c0 = jnp.sqrt(cfg.g * jnp.asarray(H)) if (cfg.seed_faithful and cfg.c0 is None) else c_max
     return SPHParams(c0=c0, rho0=cfg.rho0, gamma=cfg.gamma, alpha=cfg.alpha, eps_xsph=cfg.eps_xsph,
-                     delta=cfg.delta, nu=cfg.nu, p_atm=0.0, g=cfg.g, body=0.0, wall_coef=cfg.wall_coef, dt=dt)
+                     delta=cfg.delta, nu=cfg.nu, p_atm=cfg.p_atm, g=cfg.g, body=0.0, wall_coef=cfg.wall_coef, dt=dt)
 
 
 class Waterfall:
@@ -402,7 +401,7 @@ class Waterfall:
         vel = jnp.where(parked, 0.0, vel)
         if rho is not None:
             depth = cfg.inflow_depth - (pos[:, 1] - org[1] - H)
-            rho = jnp.where(st == 1, eos.density(self.physics.eos, p.rho0 * p.g * depth, p), rho)
+            rho = jnp.where(st == 1, hydrostatic_density(self.physics, p, depth), rho)
             rho = jnp.where(st == 0, p.rho0, rho)
         ledger = ledger + jnp.stack([e_in, e_out]).astype(ledger.dtype)
         return pos, vel, rho, st, ledger
@@ -442,7 +441,7 @@ class Waterfall:
         vel = jnp.asarray(np.concatenate([vel, np.zeros((lay.n_wall, 2))]), self.dtype)
         p = params_for(self.cfg, self.physics, H)
         d = np.concatenate([depth, np.zeros(lay.n_wall)])
-        rho = eos.density(self.physics.eos, p.rho0 * p.g * jnp.asarray(d, self.dtype), p)
+        rho = hydrostatic_density(self.physics, p, jnp.asarray(d, self.dtype))
         rho = jnp.where(self.consts.is_fluid, rho, self.cfg.rho0).astype(self.dtype)
         rho = rho if self.physics.density == "continuity" else None
         if not lay.inflow:

@@ -114,7 +114,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
 
         rho_i, p_i = rho[F][:, None], prs[F][:, None]
         v_i = vel[F][:, None]
-        terms = [(momentum.pressure_pair(grad_w, p_i, p_j, rho_i, rho_j, mass), sph_mask)]
+        terms = [(momentum.pressure_pair(grad_w, p_i - p.p_atm, p_j - p.p_atm, rho_i, rho_j, mass), sph_mask)]
         if ph.viscosity == "artificial":
             _traced("artificial_viscosity")
             terms.append((viscosity.artificial_pair(pairs.dr, pairs.r[..., None], grad_w, v_i, v_j, rho_i, rho_j,

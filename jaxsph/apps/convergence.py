@@ -1,0 +1,335 @@
+"""Convergence with resolution: six 2-D cases, each run at spacings that halve, with the observed order.
+
+For each case the study records, per spacing, the error against its reference, the wall time without
+compilation, the particle count and the steps, and the observed order p = log2(e_coarse / e_fine) of each
+refinement.  ``convergence(quick)`` returns (and with ``out_dir`` writes ``convergence.json`` and one log-log plot
+per case)::
+
+    {"cases": {NAME: {"metric": str, "rows": [{"dp", "error", "wall_time_s", "n_particles", "n_steps", ...}],
+                      "observed_order": [...]}}, "quick": bool}
+
+Cases and references (``jaxsph/data/reference``, units and time axes in its README):
+
+- ``hydrostatic``: tank of depth H = 0.3 m at rest for 1 s; max |P - P_ref(y)| / (rho0 g H) over the fluid below
+  the top two rows.  P_ref is the hydrostatic profile of the same weakly compressible fluid
+  (``hydrostatic.compressible_pressure``); each row also gives ``error_incompressible`` against rho0 g (H - y),
+  which cannot fall below about g H / (2 c0^2) (0.25 % at the default c0 = 10 sqrt(2 g H)).
+- ``poiseuille``: max |u - u_series| / u_max at t = 0.5 s (Morris et al. 1997 series).
+- ``dam_break_front``: relative RMS of the surge front Z(T) against Martin & Moyce (1952) Table 2, T <= 3, without
+  a time shift (``error``) and with the best shift in [0, 0.2] (``error_shifted``, ``time_shift_T``);
+  ``self_difference``: RMS of Z(T) against the next coarser run's, relative to Z.
+- ``dam_break_height``: relative RMS of the residual column height at the back wall H(tau) against Martin & Moyce
+  Table 6 over its measured range tau = t sqrt(g/a) <= 7.4 (the height from the water in a band 2 dp wide along
+  the wall, ``back_wall_height``).  The same runs as the front, in a tank 15 a long so
+  that no reflection from the far wall reaches the back wall within the record.
+- ``buchner_pressure`` / ``lobovsky_pressure``: the far-wall pressure P = p / (rho0 g H) at Buchner's (2002)
+  probe (0.2 H) and Lobovsky et al.'s (2014) sensor 1 (3 mm above the floor), T = t sqrt(g/H) <= 7.  The probe
+  is the kernel-weighted (Shepard) average over the fluid within the kernel support of the wall point
+  (``observables.pressure_probe``), sampled every step and filtered by a centred moving average of 0.1 in T.
+  ``error``: RMS of (filtered simulation - measurement) at the measured times, relative to the measured peak;
+  ``peak_error``: relative error of the first impact peak (maximum within 0.5 in T after arrival); ``arrival_error``:
+  relative error of the arrival time (the first T at which P exceeds 0.25).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.apps.validate import reference_csv, validate_hydrostatic, validate_poiseuille
+from jaxsph.config import ConfigError, override
+from jaxsph.flags import SimulationError
+from jaxsph.io.atomic import write_json
+from jaxsph.io.plots import plot_xy
+from jaxsph.observables import pressure_probe
+from jaxsph.run import simulate
+from jaxsph.scenes import dam_break
+
+CASE_NAMES = ("hydrostatic", "poiseuille", "dam_break_front", "dam_break_height", "buchner_pressure",
+              "lobovsky_pressure")
+
+MM_A = 0.05715  # Martin & Moyce's column width a (2.25 in)
+BUCHNER_H = 0.6  # Buchner's column height (m), column 2H wide, tank 5.366 H
+LOBOVSKY_H = 0.3  # Lobovsky's column height (m), column 0.6 m wide, tank 1.61 m
+PRESSURE_T_END = 7.0  # end of the pressure records compared (T = t sqrt(g/H))
+FILTER_T = 0.1  # width of the centred moving average applied to the simulated pressure (in T)
+ARRIVAL_P = 0.25  # the impact has arrived when P = p / (rho0 g H) first exceeds this
+PEAK_WINDOW_T = 0.5  # the first impact peak: the maximum within this long after arrival (in T)
+
+# spacings of each case (each half the previous); the quick set fits the default suite's budget
+SPACINGS = {
+    "hydrostatic": ([0.3 / 15, 0.3 / 30, 0.3 / 60], [0.3 / 10, 0.3 / 20, 0.3 / 40]),
+    "poiseuille": ([1e-3 / 10, 1e-3 / 20, 1e-3 / 40], [1e-3 / 10, 1e-3 / 20, 1e-3 / 40]),
+    "dam_break": ([MM_A / 25, MM_A / 50, MM_A / 100], [MM_A / 10, MM_A / 20, MM_A / 40]),
+    "buchner_pressure": ([BUCHNER_H / 20, BUCHNER_H / 40, BUCHNER_H / 80], [BUCHNER_H / 10, BUCHNER_H / 20, BUCHNER_H / 40]),
+    "lobovsky_pressure": ([LOBOVSKY_H / 20, LOBOVSKY_H / 40, LOBOVSKY_H / 80],
+                          [LOBOVSKY_H / 10, LOBOVSKY_H / 20, LOBOVSKY_H / 40]),
+}
+
+METRICS = {
+    "hydrostatic": "max |P - P_ref(y)| / (rho0 g H) below the top two rows, P_ref the weakly compressible hydrostatic "
+                   "profile of the same mass",
+    "poiseuille": "max |u - u_series| / u_max at t = 0.5 s",
+    "dam_break_front": "relative RMS of Z(T) vs Martin & Moyce Table 2, 0 < T <= 3, no time shift",
+    "dam_break_height": "relative RMS of the back-wall height H(tau) vs Martin & Moyce Table 6, tau <= 7.4",
+    "buchner_pressure": "RMS(filtered P_sim - P_meas) / max P_meas, far wall at 0.2 H, T <= 7 (Buchner 2002)",
+    "lobovsky_pressure": "RMS(filtered P_sim - P_meas) / max P_meas, far wall 3 mm above the floor, T <= 7 "
+                         "(Lobovsky et al. 2014)",
+}
+
+
+def observed_orders(errors):
+    """p = log2(e_coarse / e_fine) for each refinement (None where an error is not positive and finite)."""
+    out = []
+    for a, b in zip(errors[:-1], errors[1:]):
+        ok = all(np.isfinite(x) and x > 0 for x in (a, b))
+        out.append(float(math.log2(a / b)) if ok else None)
+    return out
+
+
+def failed_row(dp, err):
+    """The row of a run that stopped (``SimulationError``) or was refused (``ConfigError``): error NaN and why."""
+    return dict(dp=float(dp), error=float("nan"), wall_time_s=0.0, n_particles=0, n_steps=0, failed=str(err))
+
+
+def _row(dp, error, res, setup, **extra):
+    row = dict(dp=float(dp), error=float(error), wall_time_s=round(float(res.wall_time_s), 3),
+               n_particles=int(setup.state0.pos.shape[0]), n_steps=int(res.n_steps),
+               compile_time_s=round(float(res.compile_time_s), 3))
+    row.update(extra)
+    return row
+
+
+# ------------------------------------------------------------------------------------------- static cases
+def hydrostatic_row(dp, overrides=None):
+    r = validate_hydrostatic(dict(overrides or {}, dp=repr(dp)))
+    return dict(dp=float(dp), error=r["error"], wall_time_s=r["wall_time_s"], n_particles=r["n_particles"],
+                n_steps=r["n_steps"], error_incompressible=r["error_incompressible"], v_max=r["v_max"])
+
+
+def poiseuille_row(dp, overrides=None):
+    r = validate_poiseuille(dict(overrides or {}, dp=repr(dp), t_end="0.5"))
+    return dict(dp=float(dp), error=r["error"], wall_time_s=r["wall_time_s"], n_particles=r["n_particles"],
+                n_steps=r["n_steps"])
+
+
+# ------------------------------------------------------------------------------------------- dam break
+BAND = 2.0  # the back-wall band's width in spacings
+
+
+def back_wall_height(setup):
+    """Observable: height (m) of the water at the back wall, from the fluid particles in a band ``BAND`` dp wide
+    along it: count x dp^2 / (BAND dp), the height of that much water at the rest spacing.  A count, not the
+    highest particle: a droplet thrown up the wall adds dp / BAND, not its height."""
+    x0 = float(setup.meta["origin"][0])
+    dp = setup.model.physics.dp
+
+    def height(state, consts):
+        near = consts.is_fluid & (state.pos[:, 0] - x0 < BAND * dp)
+        return jnp.sum(near).astype(state.pos.dtype) * (dp / BAND)
+    return height
+
+
+def relative_rms(sim_t, sim_y, ref_t, ref_y, shift=0.0, left=None):
+    ys = np.interp(ref_t - shift, sim_t, sim_y, left=left)
+    return float(np.sqrt(np.mean(((ys - ref_y) / ref_y) ** 2)))
+
+
+def dam_break_rows(dp, overrides=None, shift_max=0.2):
+    """One Martin & Moyce run (n^2 = 2, a = 2.25 in, tank 15 a, to tau = 7.4): the front row and the height row."""
+    g = 9.81
+    t_end = 7.45 * math.sqrt(MM_A / g)
+    cfg = override(dam_break.DamBreakConfig(), dict(overrides or {}, dp=repr(dp), tank_length="15",
+                                                    t_end=repr(t_end)))
+    s = dam_break.build(cfg)
+    front = dam_break.front_observer(s)
+    height = back_wall_height(s)
+    res = simulate(s, observe=lambda st, p, c: dict(front(st, p, c), height=height(st, c)), progress=False)
+    a, n2 = s.meta["a"], cfg.height_ratio
+    T = res.times * math.sqrt(2 * g / a)
+    Z = np.asarray(res.observables["front"]) / a
+    ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
+    sel = (ref["T"] > 0) & (ref["T"] <= 3.0)
+    Tr, Zr = ref["T"][sel], ref["Z"][sel]
+    e0 = relative_rms(T, Z, Tr, Zr, left=1.0)
+    shifted = min((relative_rms(T, Z, Tr, Zr, s_, left=1.0), float(s_)) for s_ in np.linspace(0.0, shift_max, 41))
+    tau = res.times * math.sqrt(g / a)
+    Hh = np.asarray(res.observables["height"]) / (n2 * a)
+    ref6 = reference_csv("martin_moyce_1952_table6_n2_2_height.csv")
+    e_h = relative_rms(tau, Hh, ref6["tau"], ref6["H"])
+    k = max(1, len(T) // 400)
+    series = dict(T=T[::k], Z=Z[::k], tau=tau[::k], H=Hh[::k])
+    front_row = _row(dp, e0, res, s, error_shifted=shifted[0], time_shift_T=shifted[1])
+    height_row = _row(dp, e_h, res, s)
+    return front_row, height_row, series
+
+
+# ------------------------------------------------------------------------------------------- wall pressure
+PRESSURE_SETUPS = {
+    # column width, column height, tank length (m), probe height above the floor (m), reference file
+    "buchner_pressure": (2 * BUCHNER_H, BUCHNER_H, 5.366 * BUCHNER_H, 0.2 * BUCHNER_H,
+                         "buchner_2002_2d_dambreak_pressure.csv"),
+    "lobovsky_pressure": (0.6, LOBOVSKY_H, 1.61, 0.003, "lobovsky_2014_p1_z3mm.csv"),
+}
+
+
+def moving_average(t, y, width):
+    """Centred moving average of ``y`` (sampled every dt of ``t``) over ``width`` (same units as t)."""
+    n = max(1, int(round(width / (t[1] - t[0]))))
+    k = np.ones(n) / n
+    num = np.convolve(y, k, mode="same")
+    den = np.convolve(np.ones_like(y), k, mode="same")
+    return num / den
+
+
+def arrival(t, p, level=ARRIVAL_P):
+    above = np.nonzero(p > level)[0]
+    return float(t[above[0]]) if len(above) else float("nan")
+
+
+def first_peak(t, p, t_arrival, window=PEAK_WINDOW_T):
+    sel = (t >= t_arrival) & (t <= t_arrival + window)
+    return float(np.max(p[sel])) if np.any(sel) else float("nan")
+
+
+def pressure_row(name, dp, overrides=None):
+    width, H, L, z_probe, ref_file = PRESSURE_SETUPS[name]
+    g = 9.81
+    t_end = (PRESSURE_T_END + 0.05) * math.sqrt(H / g)
+    cfg = override(dam_break.DamBreakConfig(), dict(overrides or {}, width=repr(width), height_ratio=repr(H / width),
+                                                    tank_length=repr(L / width), dp=repr(dp), t_end=repr(t_end),
+                                                    wall_height="3"))
+    s = dam_break.build(cfg)
+    probe = pressure_probe(s, [[s.meta["L"], z_probe]])
+    res = simulate(s, observe=lambda st, p, c: {"p": probe(st, p)[0]}, progress=False)
+    scale = cfg.rho0 * g * s.meta["H"]
+    T = res.times * math.sqrt(g / s.meta["H"])
+    P = moving_average(T, np.asarray(res.observables["p"], float) / scale, FILTER_T)
+    ref = reference_csv(ref_file)
+    order = np.argsort(ref["T"], kind="stable")
+    Tr, Pr = ref["T"][order], ref["P"][order]
+    m = Tr <= PRESSURE_T_END
+    Tr, Pr = Tr[m], Pr[m]
+    err = float(np.sqrt(np.mean((np.interp(Tr, T, P) - Pr) ** 2)) / np.max(Pr))
+    ta_sim, ta_ref = arrival(T, P), arrival(Tr, Pr)
+    pk_sim, pk_ref = first_peak(T, P, ta_sim), first_peak(Tr, Pr, ta_ref)
+    k = max(1, len(T) // 600)
+    row = _row(dp, err, res, s, peak=pk_sim, peak_measured=pk_ref, peak_error=(pk_sim - pk_ref) / pk_ref,
+               arrival_T=ta_sim, arrival_T_measured=ta_ref, arrival_error=(ta_sim - ta_ref) / ta_ref)
+    return row, dict(T=T[::k], P=P[::k], T_ref=Tr, P_ref=Pr)
+
+
+# ------------------------------------------------------------------------------------------- the study
+def cpu_model() -> str:
+    """"<CPU model>, <n> cores" from /proc/cpuinfo (Linux), or the platform's processor string."""
+    name = None
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                name = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{name or platform.processor() or 'unknown CPU'}, {os.cpu_count()} cores"
+
+
+def convergence(quick=False, overrides=None, out_dir=None, log=print, cases=None):
+    """Run the study (``quick``: the coarse spacings of the default suite); ``cases``: a subset of CASE_NAMES."""
+    want = set(cases or CASE_NAMES)
+    pick = 1 if quick else 0
+    ov = dict(overrides or {})
+    out = {name: {"metric": METRICS[name], "rows": []} for name in CASE_NAMES if name in want}
+    series = {}
+    t0 = time.perf_counter()
+    for name, fn in (("hydrostatic", hydrostatic_row), ("poiseuille", poiseuille_row)):
+        for dp in SPACINGS[name][pick] if name in want else ():
+            try:
+                out[name]["rows"].append(fn(dp, ov))
+            except (SimulationError, ConfigError) as e:
+                out[name]["rows"].append(failed_row(dp, e))
+            log(f"{name} dp={dp:.4g}: error {out[name]['rows'][-1]['error']:.3g}")
+    if want & {"dam_break_front", "dam_break_height"}:
+        prev = None
+        for dp in SPACINGS["dam_break"][pick]:
+            try:
+                fr, hr, ser = dam_break_rows(dp, ov)
+            except (SimulationError, ConfigError) as e:
+                for name in ("dam_break_front", "dam_break_height"):
+                    if name in out:
+                        out[name]["rows"].append(failed_row(dp, e))
+                log(f"dam break dp={dp:.4g}: {e}")
+                prev = None
+                continue
+            if prev is not None:  # self-convergence: the difference from the next coarser run
+                fr["self_difference"] = relative_rms(prev["T"], prev["Z"], ser["T"], ser["Z"])
+            prev = ser
+            series.setdefault("dam_break_front", []).append((dp, ser["T"], ser["Z"]))
+            series.setdefault("dam_break_height", []).append((dp, ser["tau"], ser["H"]))
+            for name, row in (("dam_break_front", fr), ("dam_break_height", hr)):
+                if name in out:
+                    out[name]["rows"].append(row)
+            log(f"dam break dp={dp:.4g}: front {fr['error']:.3g} (shifted {fr['error_shifted']:.3g} at "
+                f"{fr['time_shift_T']:.3g}), height {hr['error']:.3g}")
+    for name in ("buchner_pressure", "lobovsky_pressure"):
+        for dp in SPACINGS[name][pick] if name in want else ():
+            try:
+                row, ser = pressure_row(name, dp, ov)
+            except (SimulationError, ConfigError) as e:
+                out[name]["rows"].append(failed_row(dp, e))
+                log(f"{name} dp={dp:.4g}: {e}")
+                continue
+            out[name]["rows"].append(row)
+            series.setdefault(name, []).append((dp, ser["T"], ser["P"]))
+            series[name + "_ref"] = (ser["T_ref"], ser["P_ref"])
+            log(f"{name} dp={dp:.4g}: error {row['error']:.3g}, peak {row['peak_error']:+.3g}, "
+                f"arrival {row['arrival_error']:+.3g}")
+    for case in out.values():
+        case["observed_order"] = observed_orders([r["error"] for r in case["rows"]])
+    result = {"cases": out, "quick": quick, "study_wall_time_s": round(time.perf_counter() - t0, 1),
+              "cpu_model": cpu_model()}
+    if out_dir is not None:
+        write(out_dir, result, series)
+    return result
+
+
+def write(out_dir, result, series=None):
+    """``convergence.json``, ``convergence_<case>.png`` (error against dp, log-log) and the signals of the
+    dam-break and pressure cases at each spacing against the measurements (``convergence_<case>_signal.png``)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = "convergence_quick" if result.get("quick") else "convergence"
+    write_json(out_dir / f"{name}.json", result)
+    for case, c in result["cases"].items():
+        rows = [r for r in c["rows"] if np.isfinite(r["error"]) and r["error"] > 0]
+        if len(rows) < 2:
+            continue
+        dps = [r["dp"] for r in rows]
+        ys = {"error": (dps, [r["error"] for r in rows])}
+        e0 = rows[0]["error"]
+        ys["order 1"] = (dps, [e0 * (d / dps[0]) for d in dps])
+        ys["order 2"] = (dps, [e0 * (d / dps[0]) ** 2 for d in dps])
+        plot_xy(out_dir / f"{name}_{case}.png", None, ys, "particle spacing dp (m)", "error",
+                f"{case}: {c['metric'][:60]}", loglog=True)
+    for case, runs in (series or {}).items():
+        if case.endswith("_ref"):
+            continue
+        ys = {f"dp = {dp:.3g} m": (list(map(float, t)), list(map(float, y))) for dp, t, y in runs}
+        pts = None
+        if case + "_ref" in series:
+            tr, pr = series[case + "_ref"]
+            pts = {"measured": (list(map(float, tr)), list(map(float, pr)))}
+        elif case == "dam_break_front":
+            ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
+            pts = {"Martin & Moyce Table 2": (ref["T"].tolist(), ref["Z"].tolist())}
+        elif case == "dam_break_height":
+            ref = reference_csv("martin_moyce_1952_table6_n2_2_height.csv")
+            pts = {"Martin & Moyce Table 6": (ref["tau"].tolist(), ref["H"].tolist())}
+        xl = {"dam_break_front": "T = t sqrt(2g/a)", "dam_break_height": "tau = t sqrt(g/a)"}.get(case, "T = t sqrt(g/H)")
+        yl = {"dam_break_front": "Z = z/a", "dam_break_height": "H = h/(n^2 a)"}.get(case, "P = p/(rho0 g H)")
+        plot_xy(out_dir / f"{name}_{case}_signal.png", None, ys, xl, yl, case, markers=False, extra_points=pts)
