@@ -77,4 +77,5 @@ nav:
       - DEM: api/dem.md
       - Scenes: api/scenes.md
       - Input and output: api/io.md
+      - Applications: api/apps.md
   - Changelog: changelog.md
