@@ -20,6 +20,9 @@ hooks:
   - docs/hooks.py
 plugins:
   - search
+  - mkdocs-jupyter:
+      execute: false  # the notebooks are stored with their outputs (tests/test_notebooks.py re-executes them)
+      include: ["notebooks/*.ipynb"]
   - mkdocstrings:
       default_handler: python
       handlers:
@@ -66,9 +69,15 @@ nav:
       - All settings: settings.md
   - The waterfall study: waterfall-study.md
   - Gradients and calibration: gradients.md
-  - Error, run time and stability: accuracy.md
+  - Convergence, run time and stability: accuracy.md
   - Performance: performance.md
   - Sweeps over devices and processes: sweeps.md
+  - Notebooks:
+      - Your own scene in 20 lines: notebooks/your_own_scene.ipynb
+      - Waterfall height sweep and dE/dH: notebooks/waterfall_height_sweep.ipynb
+      - Calibrating EOS constants: notebooks/eos_calibration.ipynb
+      - DEM restitution sweep: notebooks/dem_restitution_sweep.ipynb
+      - Error against run time: notebooks/error_vs_runtime.ipynb
   - API reference:
       - Overview: api/index.md
       - Core: api/core.md

@@ -319,11 +319,17 @@ def on_config(config):
 
 
 def on_files(files, config):
-    """Publish the result pictures of studies/results/ at results/<path> (no copies in docs/)."""
+    """Publish the result pictures of studies/results/ at results/<path> and the notebooks of notebooks/ (stored
+    with their outputs, rendered by mkdocs-jupyter) at notebooks/<name>/ (no copies in docs/)."""
     for png in sorted(RESULTS.rglob("*.png")):
         uri = "results/" + png.relative_to(RESULTS).as_posix()
         files.append(File(uri, src_dir=str(RESULTS.parent), dest_dir=config["site_dir"],
                           use_directory_urls=config["use_directory_urls"]))
+    from mkdocs_jupyter.plugin import NotebookFile
+    for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        f = File("notebooks/" + nb.name, src_dir=str(ROOT), dest_dir=config["site_dir"],
+                 use_directory_urls=config["use_directory_urls"])
+        files.append(NotebookFile(f, **config))
     return files
 
 

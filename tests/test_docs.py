@@ -38,6 +38,12 @@ def test_site_builds_strict_with_the_key_pages(site):
     assert (site / "results" / "error_vs_runtime_dam_break.png").is_file()  # result pictures are published
 
 
+def test_notebooks_are_published_with_their_stored_figures(site):
+    for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        html = (site / "notebooks" / nb.stem / "index.html").read_text()
+        assert "data:image/png;base64" in html, nb.name  # the stored output figure, not re-executed
+
+
 def test_api_reference_documents_the_runner(site):
     html = (site / "api" / "run" / "index.html").read_text()
     for name in ("jaxsph.run.simulate", "jaxsph.run.rollout", "jaxsph.gradients.make_loss"):

@@ -28,7 +28,7 @@ from typing import Callable, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm  # the console bar (tqdm.auto warns in a notebook without ipywidgets)
 
 from jaxsph import neighbors as nb
 from jaxsph.apps.bench import peak_rss_mb

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax_md.partition import PartitionError
-from tqdm.auto import tqdm
+from tqdm import tqdm  # the console bar (tqdm.auto warns in a notebook without ipywidgets)
 
 from jaxsph import neighbors as nb
 from jaxsph.config import ConfigError
