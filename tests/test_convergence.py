@@ -69,3 +69,18 @@ def test_quick_study_json_and_plots_at_a_tiny_size(tmp_path):
     assert (tmp_path / "convergence_quick_hydrostatic.png").stat().st_size > 1000
     assert set(C.CASE_NAMES) == {"hydrostatic", "poiseuille", "dam_break_front", "dam_break_height",
                                  "buchner_pressure", "lobovsky_pressure"}
+
+
+@pytest.mark.slow
+def test_full_study_poiseuille_converges_and_the_dam_break_front_self_converges(tmp_path):
+    """The full study (about 40 minutes on 2 cores): the targets it meets.  Poiseuille at L/40 within 0.3 % of
+    the series, converging at order 1.5 (measured 1.67 and 1.51 on the AMD EPYC machine; 1.45 allows for
+    another CPU's rounding); the dam-break front's difference between successive resolutions falls; every case
+    has three rows."""
+    res = C.convergence(quick=False, out_dir=tmp_path, log=lambda m: None)
+    for name in C.CASE_NAMES:
+        assert len(res["cases"][name]["rows"]) == 3, name
+    po = res["cases"]["poiseuille"]
+    assert po["rows"][-1]["error"] <= 0.003 and all(p >= 1.45 for p in po["observed_order"]), po
+    fr = res["cases"]["dam_break_front"]["rows"]
+    assert fr[2]["self_difference"] < fr[1]["self_difference"], fr
