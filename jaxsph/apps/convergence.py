@@ -42,7 +42,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph.apps.validate import reference_csv, validate_hydrostatic, validate_poiseuille
+from jaxsph.apps.validate import front_errors, reference_csv, relative_rms, validate_hydrostatic, validate_poiseuille
 from jaxsph.config import ConfigError, override
 from jaxsph.flags import SimulationError
 from jaxsph.io.atomic import write_json
@@ -136,17 +136,12 @@ def back_wall_height(setup):
     return height
 
 
-def relative_rms(sim_t, sim_y, ref_t, ref_y, shift=0.0, left=None):
-    ys = np.interp(ref_t - shift, sim_t, sim_y, left=left)
-    return float(np.sqrt(np.mean(((ys - ref_y) / ref_y) ** 2)))
-
-
 def dam_break_rows(dp, overrides=None, shift_max=0.2):
     """One Martin & Moyce run (n^2 = 2, a = 2.25 in, tank 15 a, to tau = 7.4): the front row and the height row."""
-    g = 9.81
-    t_end = 7.45 * math.sqrt(MM_A / g)
-    cfg = override(dam_break.DamBreakConfig(), dict(overrides or {}, dp=repr(dp), tank_length="15",
-                                                    t_end=repr(t_end)))
+    base = override(dam_break.DamBreakConfig(), dict(overrides or {}))
+    t_end = 7.45 * math.sqrt(base.width / base.g)
+    cfg = override(base, dict(dp=repr(dp), tank_length="15", t_end=repr(t_end)))
+    g = cfg.g
     s = dam_break.build(cfg)
     front = dam_break.front_observer(s)
     height = back_wall_height(s)
@@ -154,18 +149,14 @@ def dam_break_rows(dp, overrides=None, shift_max=0.2):
     a, n2 = s.meta["a"], cfg.height_ratio
     T = res.times * math.sqrt(2 * g / a)
     Z = np.asarray(res.observables["front"]) / a
-    ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
-    sel = (ref["T"] > 0) & (ref["T"] <= 3.0)
-    Tr, Zr = ref["T"][sel], ref["Z"][sel]
-    e0 = relative_rms(T, Z, Tr, Zr, left=1.0)
-    shifted = min((relative_rms(T, Z, Tr, Zr, s_, left=1.0), float(s_)) for s_ in np.linspace(0.0, shift_max, 41))
+    e0, e_shift, shift = front_errors(T, Z, shift_max, n_shifts=41)
     tau = res.times * math.sqrt(g / a)
     Hh = np.asarray(res.observables["height"]) / (n2 * a)
     ref6 = reference_csv("martin_moyce_1952_table6_n2_2_height.csv")
     e_h = relative_rms(tau, Hh, ref6["tau"], ref6["H"])
     k = max(1, len(T) // 400)
     series = dict(T=T[::k], Z=Z[::k], tau=tau[::k], H=Hh[::k])
-    front_row = _row(dp, e0, res, s, error_shifted=shifted[0], time_shift_T=shifted[1])
+    front_row = _row(dp, e0, res, s, error_shifted=e_shift, time_shift_T=shift)
     height_row = _row(dp, e_h, res, s)
     return front_row, height_row, series
 
@@ -200,7 +191,7 @@ def first_peak(t, p, t_arrival, window=PEAK_WINDOW_T):
 
 def pressure_row(name, dp, overrides=None):
     width, H, L, z_probe, ref_file = PRESSURE_SETUPS[name]
-    g = 9.81
+    g = override(dam_break.DamBreakConfig(), dict(overrides or {})).g
     t_end = (PRESSURE_T_END + 0.05) * math.sqrt(H / g)
     cfg = override(dam_break.DamBreakConfig(), dict(overrides or {}, width=repr(width), height_ratio=repr(H / width),
                                                     tank_length=repr(L / width), dp=repr(dp), t_end=repr(t_end),

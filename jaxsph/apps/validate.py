@@ -67,6 +67,23 @@ def validate_hydrostatic(overrides=None, progress=False):
     return out
 
 
+def relative_rms(sim_t, sim_y, ref_t, ref_y, shift=0.0, left=None):
+    """sqrt(mean(((y_sim(t_ref - shift) - y_ref) / y_ref)^2)), y_sim interpolated linearly in t."""
+    ys = np.interp(np.asarray(ref_t) - shift, sim_t, sim_y, left=left)
+    return float(np.sqrt(np.mean(((ys - ref_y) / ref_y) ** 2)))
+
+
+def front_errors(T, Z, shift_max=0.2, n_shifts=21):
+    """The front Z(T) against Martin & Moyce Table 2 (0 < T <= 3): (relative RMS without a shift, the smallest
+    over ``n_shifts`` shifts in [0, shift_max], that shift).  Before the simulated start Z = 1."""
+    ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
+    sel = (ref["T"] <= 3.0) & (ref["T"] > 0)
+    Tr, Zr = ref["T"][sel], ref["Z"][sel]
+    rms0 = relative_rms(T, Z, Tr, Zr, left=1.0)
+    best = min((relative_rms(T, Z, Tr, Zr, float(x), left=1.0), float(x)) for x in np.linspace(0.0, shift_max, n_shifts))
+    return rms0, best[0], best[1]
+
+
 def validate_dam_break(overrides=None, progress=False, shift_max=0.2):
     cfg = override(dam_break.DamBreakConfig(), overrides or {})
     s = dam_break.build(cfg)
@@ -75,18 +92,9 @@ def validate_dam_break(overrides=None, progress=False, shift_max=0.2):
     a = s.meta["a"]
     T = res.times * math.sqrt(2 * cfg.g / a)
     Z = res.observables["front"] / a
-    ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
-    sel = (ref["T"] <= 3.0) & (ref["T"] > 0)
-    best = None
-    for shift in np.linspace(0.0, shift_max, 21):
-        zs = np.interp(ref["T"][sel] - shift, T, Z, left=1.0)
-        rms = float(np.sqrt(np.mean(((zs - ref["Z"][sel]) / ref["Z"][sel]) ** 2)))
-        if best is None or rms < best[0]:
-            best = (rms, float(shift))
-    zs0 = np.interp(ref["T"][sel], T, Z, left=1.0)
-    rms0 = float(np.sqrt(np.mean(((zs0 - ref["Z"][sel]) / ref["Z"][sel]) ** 2)))
+    rms0, best_rms, best_shift = front_errors(T, Z, shift_max)
     return _result("dam_break", "relative RMS error of the front Z(T) vs Martin & Moyce Table 2, T <= 3",
-                   best[0], 0.10, s, res, time_shift_T=best[1], error_without_shift=rms0,
+                   best_rms, 0.10, s, res, time_shift_T=best_shift, error_without_shift=rms0,
                    T=T[:: max(1, len(T) // 200)].tolist(), Z=Z[:: max(1, len(T) // 200)].tolist())
 
 
