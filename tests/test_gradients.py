@@ -76,8 +76,10 @@ def test_checkpointed_equal_plain_and_truncation(problem):
     s, observe, nbrs, loss_of_obs, theta = problem
     th = {"c0": theta["c0"], "alpha": theta["alpha"]}
     grads = {}
-    # "auto" with a 20 MB budget cannot store every step's residuals (about 1 GB here): it picks step or nested
-    for cp, chunk, budget in (("none", None, None), ("step", None, None), ("nested", None, None), ("block", 7, None),
+    # "auto" with a 20 MB budget cannot store every step's residuals (about 1 GB here): it picks step or nested.
+    # "nested" runs 14 chunks of 14 steps and the 4 left over (the remainder path, shared with "block"); "block" 25
+    # blocks of 8 (a chunk of 7 compiles the remainder once more: 26 against 15 CPU s)
+    for cp, chunk, budget in (("none", None, None), ("step", None, None), ("nested", None, None), ("block", 8, None),
                               ("auto", None, 0.02)):
         loss = G.make_loss(s, N_STEPS, loss_of_obs, observe, nbrs=nbrs, initial_state=dam_break.column_state_fn(s),
                            remat=Remat(policy=cp, chunk=chunk, memory_budget_gb=budget))
