@@ -7,6 +7,7 @@ returns a validated copy or raises ``ConfigError`` with one line naming the key,
 from __future__ import annotations
 
 import dataclasses
+import re
 import typing
 from dataclasses import dataclass, field
 
@@ -52,8 +53,11 @@ def parse_value(cls, key, raw):
     """Parse and check one value for field ``key`` of config class ``cls``."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     if key not in fields:
-        raise ConfigError(f"{key}: unknown setting for {cls.__name__.replace('Config', '').lower()}; "
-                          f"known: {', '.join(sorted(fields))}")
+        scene = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", cls.__name__.replace("Config", "")).lower()
+        if key == "dim":
+            raise ConfigError(f"dim: {scene} exists in one dimension only (it has no 'dim' setting); dim=3 is "
+                              "allowed for the SPH scenes hydrostatic and dam_break (spheric2 is 3-D)")
+        raise ConfigError(f"{key}: unknown setting for {scene}; known: {', '.join(sorted(fields))}")
     f = fields[key]
     tp = field_types(cls)[key]
     optional = type(None) in typing.get_args(tp)

@@ -30,6 +30,8 @@ def run_cli(capsys, *args):
     (["run", "waterfall", "--set", "dp=1e-6"], "dp"),
     (["run", "spheric2", "--set", "dp=1e-4"], "dp"),               # fitted 3-D walls: a per-axis spacing
     (["run", "dem_pile", "--set", "n_particles=1000000000000"], "n_particles"),
+    (["run", "waterfall", "--set", "dim=3"], "dim"),               # a 2-D-only scene names itself and the dimension
+    (["sweep", "waterfall", "--set", "dim=3"], "waterfall"),
     (["run", "dam_break", "--set", "dp=nan"], "dp"),
     (["run", "dam_break", "--set", "dp=inf"], "dp"),
     (["sweep", "waterfall", "--heights="], "--heights"),           # an empty list is not the default sweep
