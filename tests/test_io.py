@@ -189,3 +189,21 @@ def test_a_finished_run_prunes_an_earlier_runs_frames_only(tmp_path):
     names = sorted(f.name for f in (tmp_path / "frames").iterdir())
     assert names == ["notes.txt", "particles_000000.vtu", "particles_000010.vtu"]
     assert [p.name for _, p in read_pvd(tmp_path / "particles.pvd")] == names[1:]
+
+
+def test_a_3d_projection_draws_only_the_walls_within_the_fluids_breadth():
+    """x-z view of a box: the floor row under the fluid's y range is drawn, the side walls in front of and behind
+    the fluid (y outside it) are not; in 2-D every wall particle is drawn."""
+    import matplotlib.pyplot as plt
+    from jaxsph.io.plots import draw_particles
+    fluid = np.array([[x, y, z] for x in (0.1, 0.2) for y in (0.1, 0.2) for z in (0.1, 0.2)])
+    floor = np.array([[x, y, 0.0] for x in (0.1, 0.2) for y in (0.1, 0.2)])
+    sides = np.array([[x, y, z] for x in (0.1, 0.2) for y in (0.0, 0.3) for z in (0.1, 0.2)])
+    pos = np.concatenate([fluid, floor, sides])
+    is_fluid = np.arange(len(pos)) < len(fluid)
+    fig, ax = plt.subplots()
+    _, walls = draw_particles(ax, pos, is_fluid=is_fluid, colorbar=False)
+    assert len(walls.get_offsets()) == len(floor)
+    _, walls2 = draw_particles(ax, pos[:, [0, 2]], is_fluid=is_fluid, colorbar=False)
+    assert len(walls2.get_offsets()) == len(floor) + len(sides)
+    plt.close(fig)

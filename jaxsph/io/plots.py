@@ -64,7 +64,9 @@ def plot_particles(path, pos, color=None, title: str = "", cmap: str = "viridis"
 
     ``pos`` (N, dim) in m; ``color`` (N,) values for the fluid (colorbar ``clabel``) or None; wall
     particles (``is_fluid`` False) drawn grey; ``rect`` = (x0, x1, y0, y1) zone outlined in m;
-    ``axes`` picks the plotted pair of coordinates (default (0, dim-1): the vertical is the last axis).
+    ``axes`` picks the plotted pair of coordinates (default (0, dim-1): the vertical is the last axis).  In 3-D
+    the particles are projected on that plane and only the walls within the fluid's extent along the hidden axis
+    are drawn (the floor and end walls, not the side walls in front of and behind the fluid).
     """
     fig, ax = new_figure(figsize)
     draw_particles(ax, pos, color, cmap=cmap, clabel=clabel, is_fluid=is_fluid, axes=axes, vmin=vmin,
@@ -103,8 +105,13 @@ def draw_particles(ax, pos, color=None, cmap="viridis", clabel="", is_fluid=None
     fluid = np.ones(n, bool) if is_fluid is None else np.asarray(is_fluid, bool)
     s = marker_size(n, tuple(ax.figure.get_size_inches())) if size is None else size
     walls = None
-    if (~fluid).any():
-        walls = ax.scatter(pos[~fluid, i], pos[~fluid, j], s=s, c=WALL_COLOR, marker="s", linewidths=0,
+    wall = ~fluid
+    if pos.shape[1] == 3 and fluid.any():  # a projection: the walls across the hidden axis would cover the fluid
+        k = 3 - i - j
+        lo, hi = pos[fluid, k].min(), pos[fluid, k].max()
+        wall &= (pos[:, k] >= lo) & (pos[:, k] <= hi)
+    if wall.any():
+        walls = ax.scatter(pos[wall, i], pos[wall, j], s=s, c=WALL_COLOR, marker="s", linewidths=0,
                            label="wall")
     if color is None:
         sc = ax.scatter(pos[fluid, i], pos[fluid, j], s=s, c="C0", linewidths=0)
