@@ -131,10 +131,30 @@ def soft_front(setup, temperature: Optional[float] = None):
     return front
 
 
-def pressure_probe(setup, points):
-    """SPH-interpolated pressure (Pa) at fixed ``points`` (P, dim) in scene coordinates (m, relative to the
-    tank's inner corner): sum_j W(|x - x_j|) P_j / sum_j W(|x - x_j|) over fluid particles, P_atm where no fluid
-    particle is within the kernel support."""
+PROBES = ("shepard", "wall", "linear")  # the pressure_probe methods
+
+
+def pressure_probe(setup, points, method="shepard"):
+    """Pressure (Pa) at fixed ``points`` (P, dim) in scene coordinates (m, relative to the tank's inner corner),
+    from the fluid particles j within the kernel support of each point x (W_j = W(|x - x_j|), V_j = m / rho_j);
+    P_atm where no fluid particle is within the support.  ``method``:
+
+    - ``shepard``: the kernel-weighted average sum_j W_j P_j / sum_j W_j (DualSPHysics/PySPH gauges).
+    - ``wall``: the pressure extrapolated to the wall point with the body-force term of Adami, Hu & Adams (2012,
+      J. Comput. Phys. 231, eq. 27) for a wall at rest, P(x) = sum_j W_j (P_j + rho_j g_vec . (x - x_j)) / sum_j W_j
+      with g_vec = (0, .., -g) (zero for a scene without gravity): the hydrostatic head between each fluid particle
+      and the point is added, so a point on a wall (fluid on one side only) reads the wall's pressure, not the
+      average over the fluid up to 2h away.
+    - ``linear``: the first-order (kernel-gradient-corrected) extrapolation of the ghost nodes of mDBC (English,
+      Dominguez, Vacondio et al. 2022, Comp. Part. Mech. 9, eqs. 9-12; DualSPHysics
+      ``KerInteractionMdbcCorrection``) applied to the pressure at the point: solve
+      [[sum V W, sum V dx W, sum V dy W], [sum V dW/dx, sum V dx dW/dx, ..], ..] (P, dP/dx, dP/dy)
+      = (sum V P W, sum V P dW/dx, sum V P dW/dy) with dx = x_j - x (3 x 3 in 2-D, 4 x 4 in 3-D); where the
+      determinant of that matrix with lengths in units of h is below 1e-3 (DualSPHysics' first-order limit)
+      it falls back to ``shepard``.  Exact for a linear pressure field, whatever the support's shape.
+    """
+    if method not in PROBES:
+        raise ValueError(f"method: unknown '{method}', allowed: {', '.join(PROBES)}")
     ph = setup.model.physics
     kern = get_kernel(ph.kernel)
     pts = jnp.asarray(np.asarray(points, float) + np.asarray(setup.meta["origin"])[None, :],
@@ -145,9 +165,28 @@ def pressure_probe(setup, points):
     def probe(state, params):
         rho = state.rho if state.rho is not None else jnp.full(fluid.shape, params.rho0)
         prs = eos.pressure(ph.eos, rho, params)
-        d = pts[:, None, :] - state.pos[None, :, :]
+        d = pts[:, None, :] - state.pos[None, :, :]  # x - x_j
         r = jnp.sqrt(jnp.sum(d * d, -1) + 1e-30)
         w = jnp.where(fluid[None, :], kern.w(r, h, dim), 0.0)
         ws = jnp.sum(w, 1)
-        return jnp.where(ws > 0, jnp.sum(w * prs[None, :], 1) / jnp.where(ws > 0, ws, 1.0), params.p_atm)
+        has = ws > 0
+        shepard = jnp.sum(w * prs[None, :], 1) / jnp.where(has, ws, 1.0)
+        if method == "shepard":
+            return jnp.where(has, shepard, params.p_atm)
+        if method == "wall":
+            head = -params.g * d[..., -1] * rho[None, :] if ph.gravity else 0.0
+            return jnp.where(has, jnp.sum(w * (prs[None, :] + head), 1) / jnp.where(has, ws, 1.0), params.p_atm)
+        vol = jnp.where(fluid, params.rho0 * ph.dp**dim / rho, 0.0)
+        # lengths in units of h, so that the matrix is dimensionless: dx = (x_j - x) / h and h grad_j W
+        dx = -d / h
+        hgw = jnp.where(fluid[None, :], kern.dw(r, h, dim) / r, 0.0)[..., None] * dx * (h * h)  # (P, N, dim)
+        rows = jnp.concatenate([w[..., None], hgw], -1) * vol[None, :, None]  # (P, N, 1 + dim)
+        cols = jnp.concatenate([jnp.ones_like(w)[..., None], dx], -1)  # (P, N, 1 + dim)
+        a = jnp.einsum("pnk,pnl->pkl", rows, cols)
+        b = jnp.einsum("pnk,pn->pk", rows, prs[None, :])
+        det = jnp.linalg.det(a)
+        ok = jnp.abs(det) >= 1e-3
+        safe = jnp.where(ok[:, None, None], a, jnp.eye(dim + 1, dtype=a.dtype))
+        first = jnp.linalg.solve(safe, b[..., None])[:, 0, 0]
+        return jnp.where(has, jnp.where(ok, first, shepard), params.p_atm)
     return probe

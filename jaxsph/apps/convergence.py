@@ -28,7 +28,12 @@ Cases and references (``jaxsph/data/reference``, units and time axes in its READ
   (``observables.pressure_probe``), sampled every step and filtered by a centred moving average of 0.1 in T.
   ``error``: RMS of (filtered simulation - measurement) at the measured times, relative to the measured peak;
   ``peak_error``: relative error of the first impact peak (maximum within 0.5 in T after arrival); ``arrival_error``:
-  relative error of the arrival time (the first T at which P exceeds 0.25).
+  relative error of the arrival time (the first T at which P exceeds 0.25).  ``pressure_probe`` (a scene
+  setting, default ``shepard``) picks the probe of ``error`` (``observables.pressure_probe``: ``wall`` is the
+  Adami 2012 extrapolation to the wall point, ``linear`` the mDBC first-order one); ``by_probe`` holds the
+  scores of every probe method on the same run.  Hydrostatic rows also give ``error_bottom`` (the bottom fluid
+  row's mean pressure) and ``error_bottom_wall`` (the floor's pressure read by the scene's probe at points along
+  the floor, ``validate_hydrostatic``).
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ from jaxsph.config import ConfigError, override
 from jaxsph.flags import SimulationError
 from jaxsph.io.atomic import write_json
 from jaxsph.io.plots import plot_xy
-from jaxsph.observables import pressure_probe
+from jaxsph.observables import PROBES, pressure_probe
 from jaxsph.run import simulate
 from jaxsph.scenes import dam_break
 
@@ -110,7 +115,9 @@ def _row(dp, error, res, setup, **extra):
 def hydrostatic_row(dp, overrides=None):
     r = validate_hydrostatic(dict(overrides or {}, dp=repr(dp)))
     return dict(dp=float(dp), error=r["error"], wall_time_s=r["wall_time_s"], n_particles=r["n_particles"],
-                n_steps=r["n_steps"], error_incompressible=r["error_incompressible"], v_max=r["v_max"])
+                n_steps=r["n_steps"], error_incompressible=r["error_incompressible"], v_max=r["v_max"],
+                error_bottom=r["error_bottom"], error_bottom_wall=r["error_bottom_wall"],
+                error_bottom_wall_by_probe=r["error_bottom_wall_by_probe"])
 
 
 def poiseuille_row(dp, overrides=None):
@@ -197,22 +204,32 @@ def pressure_row(name, dp, overrides=None):
                                                     tank_length=repr(L / width), dp=repr(dp), t_end=repr(t_end),
                                                     wall_height="3"))
     s = dam_break.build(cfg)
-    probe = pressure_probe(s, [[s.meta["L"], z_probe]])
-    res = simulate(s, observe=lambda st, p, c: {"p": probe(st, p)[0]}, progress=False)
+    point = [[s.meta["L"], z_probe]]
+    probes = {m: pressure_probe(s, point, m) for m in PROBES}  # the same run read by every probe method
+    res = simulate(s, observe=lambda st, p, c: {m: f(st, p)[0] for m, f in probes.items()}, progress=False)
     scale = cfg.rho0 * g * s.meta["H"]
     T = res.times * math.sqrt(g / s.meta["H"])
-    P = moving_average(T, np.asarray(res.observables["p"], float) / scale, FILTER_T)
     ref = reference_csv(ref_file)
     order = np.argsort(ref["T"], kind="stable")
     Tr, Pr = ref["T"][order], ref["P"][order]
     m = Tr <= PRESSURE_T_END
     Tr, Pr = Tr[m], Pr[m]
-    err = float(np.sqrt(np.mean((np.interp(Tr, T, P) - Pr) ** 2)) / np.max(Pr))
-    ta_sim, ta_ref = arrival(T, P), arrival(Tr, Pr)
-    pk_sim, pk_ref = first_peak(T, P, ta_sim), first_peak(Tr, Pr, ta_ref)
+    ta_ref = arrival(Tr, Pr)
+    pk_ref = first_peak(Tr, Pr, ta_ref)
+
+    def scores(P):
+        err = float(np.sqrt(np.mean((np.interp(Tr, T, P) - Pr) ** 2)) / np.max(Pr))
+        ta_sim = arrival(T, P)
+        pk_sim = first_peak(T, P, ta_sim)
+        return dict(error=err, peak=pk_sim, peak_error=(pk_sim - pk_ref) / pk_ref, arrival_T=ta_sim,
+                    arrival_error=(ta_sim - ta_ref) / ta_ref)
+    signals = {m: moving_average(T, np.asarray(res.observables[m], float) / scale, FILTER_T) for m in PROBES}
+    by_probe = {m: scores(P) for m, P in signals.items()}
+    main = dict(by_probe[cfg.pressure_probe])
+    P = signals[cfg.pressure_probe]
     k = max(1, len(T) // 600)
-    row = _row(dp, err, res, s, peak=pk_sim, peak_measured=pk_ref, peak_error=(pk_sim - pk_ref) / pk_ref,
-               arrival_T=ta_sim, arrival_T_measured=ta_ref, arrival_error=(ta_sim - ta_ref) / ta_ref)
+    row = _row(dp, main.pop("error"), res, s, **main, peak_measured=pk_ref, arrival_T_measured=ta_ref,
+               probe=cfg.pressure_probe, by_probe=by_probe)
     return row, dict(T=T[::k], P=P[::k], T_ref=Tr, P_ref=Pr)
 
 

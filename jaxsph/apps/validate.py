@@ -16,6 +16,7 @@ import numpy as np
 from jaxsph import eos
 from jaxsph.config import override
 from jaxsph.flags import Flag
+from jaxsph.observables import PROBES, pressure_probe
 from jaxsph.run import simulate
 from jaxsph.run.health import FATAL_DEFAULT
 from jaxsph.scenes import dam_break, hydrostatic, poiseuille, spheric2
@@ -43,11 +44,30 @@ def _result(case, metric, error, tol, setup, res, **extra):
     return out
 
 
+def floor_pressure(setup, state, method):
+    """(K,) pressure (Pa) on the floor of a hydrostatic tank read by ``observables.pressure_probe(method)`` at the
+    points y = 0 whose whole kernel support lies over the floor away from the side walls (x from 2h to
+    width - 2h, one per spacing; in 3-D along the tank's mid-line in y)."""
+    ph = setup.model.physics
+    f = np.asarray(setup.consts.is_fluid)
+    x0 = np.asarray(setup.state0.pos, float)[f].min(0) - np.asarray(setup.meta["origin"]) - 0.5 * ph.dp
+    x1 = np.asarray(setup.state0.pos, float)[f].max(0) - np.asarray(setup.meta["origin"]) + 0.5 * ph.dp
+    r = ph.cutoff
+    xs = np.arange(x0[0] + r, x1[0] - r + 1e-9, ph.dp)
+    pts = np.zeros((len(xs), ph.dim))
+    pts[:, 0] = xs
+    if ph.dim == 3:
+        pts[:, 1] = 0.5 * (x0[1] + x1[1])
+    return np.asarray(pressure_probe(setup, pts, method)(state, setup.params), float)
+
+
 def validate_hydrostatic(overrides=None, progress=False):
     """Max |P - P_ref(y)| / (rho0 g H) over the fluid below the top two rows after 1 s at rest; P_ref is the
     weakly compressible profile of the same mass (``hydrostatic.compressible_pressure``), and
     ``error_incompressible`` the same against P_atm + rho0 g (H - y).  ``error_bottom``: |mean P - mean P_ref|
-    / (rho0 g H) over the bottom fluid row (the bottom pressure); in 3-D (``--set dim=3``) that is the case's
+    / (rho0 g H) over the bottom fluid row (the bottom pressure); ``error_bottom_wall``: max |P_floor -
+    P_ref(0)| / (rho0 g H) of the floor's pressure read by the scene's ``pressure_probe`` (``floor_pressure``;
+    every probe method in ``error_bottom_wall_by_probe``); in 3-D (``--set dim=3``) that is the case's
     metric (tolerance 1 %), with the profile's max error still within 2 %.  In 3-D the kernel is the quintic
     spline at h = dp unless ``kernel`` or ``h_factor`` is set: its lattice moment sum_j V_j (x_j - x_i) dW/dx
     is 1.0010 against 0.9935 for the cubic at h = 1.3 dp (bottom pressure +0.94 % against +1.64 % measured,
@@ -75,8 +95,14 @@ def validate_hydrostatic(overrides=None, progress=False):
     p_bot = float(np.mean(prs[bottom]))
     p_bot_ref = float(np.mean(hydrostatic.compressible_pressure(s.model.physics.eos, s.params, H, y[bottom])))
     err_bot = abs(p_bot - p_bot_ref) / scale
+    floor_ref = float(hydrostatic.compressible_pressure(s.model.physics.eos, s.params, H, 0.0))
+    floor = {m: floor_pressure(s, res.state, m) for m in PROBES}
+    err_floor = {m: float(np.max(np.abs(v - floor_ref)) / scale) for m, v in floor.items()}
     extra = dict(v_max=vmax, v_max_tolerance=vlim, error_incompressible=err_inc, surface_depth_m=D,
-                 error_bottom=err_bot, bottom_pressure_pa=p_bot, bottom_pressure_ref_pa=p_bot_ref, dim=cfg.dim)
+                 error_bottom=err_bot, bottom_pressure_pa=p_bot, bottom_pressure_ref_pa=p_bot_ref, dim=cfg.dim,
+                 pressure_probe=cfg.pressure_probe, error_bottom_wall=err_floor[cfg.pressure_probe],
+                 error_bottom_wall_by_probe=err_floor, bottom_wall_pressure_pa=float(np.mean(floor[cfg.pressure_probe])),
+                 bottom_wall_pressure_ref_pa=floor_ref)
     if cfg.dim == 3:
         out = _result("hydrostatic", "|mean P - mean P_ref| / (rho0 g H) over the bottom fluid row (3-D tank), "
                       "P_ref the weakly compressible profile of the same mass", err_bot, 0.01, s, res,

@@ -48,6 +48,9 @@ class SPHSettings:
     shifting: str = setting("none", choices=("none", "delta_plus"), doc="particle shifting with free-surface "
                             "detection (delta_plus: Sun et al. 2017, jaxsph.sph.shifting)")
     shift_coef: float = setting(4.0, "-", 0.0, 50.0, "shifting coefficient C of dr = -C h U dt sum [..] V grad W")
+    pressure_probe: str = setting("shepard", choices=("shepard", "wall", "linear"), doc="how a wall pressure probe "
+                                  "reads the fluid (observables.pressure_probe): shepard kernel average, wall the "
+                                  "Adami 2012 extrapolation to the wall point, linear the mDBC first-order one")
     seed_faithful: bool = setting(False, doc="the waterfall paper's settings: c=sqrt(gH), no viscosity, repulsive walls")
 
 
