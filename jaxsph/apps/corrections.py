@@ -13,7 +13,10 @@ process at the finest spacing of each scene (``cost``).  It returns (and with ``
 
 Each term's entry also holds the command, date and commit that measured it.  ``ratio_on_off``
 (``cpu_ratio_on_off``) is the median over the repetitions of (steps/s on) / (steps/s off) in wall-clock
-(process CPU) time, each pair run back to back.
+(process CPU) time, each pair run back to back.  A term whose settings only change how the wall pressure is
+read (``PROBE_SETTINGS``: ``wall_probe``, the Adami extrapolation of ``observables.pressure_probe``) leaves the
+step as it is; its cost is that of a run reading one far-wall probe every step with that method against the
+same run reading the default (Shepard) probe.
 """
 
 from __future__ import annotations
@@ -26,15 +29,19 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
 from jaxsph import neighbors as nb
 from jaxsph.apps import convergence as cv
 from jaxsph.config import override
 from jaxsph.io.atomic import write_json
+from jaxsph.observables import pressure_probe
 from jaxsph.run import rollout
 from jaxsph.scenes import dam_break, hydrostatic, poiseuille
 
-TERMS = {"shifting": {"shifting": "delta_plus"}, "diffusion_gradient": {"diffusion_gradient": "true"}}
+TERMS = {"shifting": {"shifting": "delta_plus"}, "diffusion_gradient": {"diffusion_gradient": "true"},
+         "wall_probe": {"pressure_probe": "wall"}}
+PROBE_SETTINGS = ("pressure_probe",)  # settings that change what is read, not the step: costed with the probe on
 
 
 def _cost_setups(quick, settings):
@@ -57,11 +64,23 @@ def _cost_setups(quick, settings):
     return out
 
 
-def _timed_rollout(s, n):
-    """A compiled ``rollout`` of ``n`` steps of setup ``s`` from its start, and its arguments."""
+def _probe_observer(s, method):
+    """observe(state, params, consts) of one far-wall pressure probe (``observables.pressure_probe``) at 0.2 of
+    the tank's wall height (the cost of reading a probe every step, as the pressure cases do)."""
+    f = np.asarray(s.consts.is_fluid)
+    span = np.asarray(s.state0.pos, float)[f].max(0) - np.asarray(s.meta["origin"])
+    x_wall = s.meta.get("L", span[0] + 0.5 * s.model.physics.dp)
+    probe = pressure_probe(s, [[x_wall] + [0.2 * span[-1]] * (s.model.physics.dim - 1)], method)
+    return lambda st, p, c: {"p": probe(st, p)[0]}
+
+
+def _timed_rollout(s, n, probe=None):
+    """A compiled ``rollout`` of ``n`` steps of setup ``s`` from its start (observing the far-wall probe of
+    method ``probe`` every step when given), and its arguments."""
     fn = nb.make(s.model.spec)
     nbrs = nb.grow(fn, s.state0.pos, s.model.spec, nb.allocate(fn, s.state0.pos, s.model.spec), factor=1.3)
-    run = jax.jit(lambda p, st: rollout(s.model, p, st, s.consts, nbrs, n)[0].pos)
+    obs = _probe_observer(s, probe) if probe is not None else None
+    run = jax.jit(lambda p, st: rollout(s.model, p, st, s.consts, nbrs, n, obs)[0].pos)
     jax.block_until_ready(run(s.params, s.state0))  # compile
     return lambda: jax.block_until_ready(run(s.params, s.state0))
 
@@ -72,13 +91,20 @@ def cost(settings, quick=True, steps=200, repeats=5, log=print, scenes=None):
     gives the median of the per-pair ratios of wall-clock steps/s and of process-CPU steps/s (CPU time is less
     sensitive to other processes on a shared machine); ``scenes``: a subset of hydrostatic, poiseuille,
     dam_break, buchner_pressure."""
-    off, on = _cost_setups(quick, {}), _cost_setups(quick, settings)
+    probe = {k: v for k, v in settings.items() if k in PROBE_SETTINGS}
+    scene_settings = {k: v for k, v in settings.items() if k not in PROBE_SETTINGS}
+    off, on = _cost_setups(quick, {}), _cost_setups(quick, scene_settings)
     out = {}
     for (scene, dp, s_off), (_, _, s_on) in zip(off, on):
         if scenes is not None and scene not in scenes:
             continue
+        if probe and "origin" not in s_off.meta:  # no wall to read (the periodic Poiseuille channel)
+            continue
         n = min(steps, s_off.n_steps)
-        runs = {"off": _timed_rollout(s_off, n), "on": _timed_rollout(s_on, n)}
+        if probe:  # the step is the same; the run reads the far-wall probe each step, default method against this
+            runs = {"off": _timed_rollout(s_off, n, "shepard"), "on": _timed_rollout(s_on, n, probe["pressure_probe"])}
+        else:
+            runs = {"off": _timed_rollout(s_off, n), "on": _timed_rollout(s_on, n)}
         wall, cpu = {"off": [], "on": []}, {"off": [], "on": []}
         for _ in range(repeats):
             for key in ("off", "on"):
