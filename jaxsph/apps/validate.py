@@ -11,6 +11,7 @@ import math
 import os
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from jaxsph import eos
@@ -58,7 +59,7 @@ def floor_pressure(setup, state, method):
     pts[:, 0] = xs
     if ph.dim == 3:
         pts[:, 1] = 0.5 * (x0[1] + x1[1])
-    return np.asarray(pressure_probe(setup, pts, method)(state, setup.params), float)
+    return np.asarray(jax.jit(pressure_probe(setup, pts, method))(state, setup.params), float)
 
 
 def validate_hydrostatic(overrides=None, progress=False):
