@@ -8,7 +8,7 @@ import pytest
 
 from jaxsph import eos
 from jaxsph import neighbors as nb
-from jaxsph.apps.validate import floor_pressure
+from jaxsph.apps.validate import floor_pressures
 from jaxsph.config import override
 from jaxsph.observables import PROBES, pressure_probe
 from jaxsph.scenes import dam_break, hydrostatic
@@ -48,7 +48,7 @@ def test_wall_probes_read_the_floor_pressure_at_rest(tank):
     cfg, s = tank
     ref = float(hydrostatic.compressible_pressure(s.model.physics.eos, s.params, s.meta["depth"], 0.0))
     scale = cfg.rho0 * cfg.g * s.meta["depth"]
-    err = {m: np.abs(floor_pressure(s, s.state0, m) - ref).max() / scale for m in PROBES}
+    err = {m: np.abs(v - ref).max() / scale for m, v in floor_pressures(s, s.state0).items()}
     assert err["wall"] < 5e-4 and err["linear"] < 5e-4, err
     assert 0.03 < err["shepard"] < 0.1, err
 

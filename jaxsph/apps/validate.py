@@ -45,10 +45,10 @@ def _result(case, metric, error, tol, setup, res, **extra):
     return out
 
 
-def floor_pressure(setup, state, method):
-    """(K,) pressure (Pa) on the floor of a hydrostatic tank read by ``observables.pressure_probe(method)`` at the
-    points y = 0 whose whole kernel support lies over the floor away from the side walls (x from 2h to
-    width - 2h, one per spacing; in 3-D along the tank's mid-line in y)."""
+def floor_pressures(setup, state):
+    """{method: (K,) pressure (Pa)} on the floor of a hydrostatic tank read by each method of
+    ``observables.pressure_probe`` (one jit for all) at the points y = 0 whose whole kernel support lies over the
+    floor away from the side walls (x from 2h to width - 2h, one per spacing; in 3-D along the tank's mid-line)."""
     ph = setup.model.physics
     f = np.asarray(setup.consts.is_fluid)
     x0 = np.asarray(setup.state0.pos, float)[f].min(0) - np.asarray(setup.meta["origin"]) - 0.5 * ph.dp
@@ -59,7 +59,9 @@ def floor_pressure(setup, state, method):
     pts[:, 0] = xs
     if ph.dim == 3:
         pts[:, 1] = 0.5 * (x0[1] + x1[1])
-    return np.asarray(jax.jit(pressure_probe(setup, pts, method))(state, setup.params), float)
+    probes = {m: pressure_probe(setup, pts, m) for m in PROBES}
+    out = jax.jit(lambda st, p: {m: fn(st, p) for m, fn in probes.items()})(state, setup.params)
+    return {m: np.asarray(v, float) for m, v in out.items()}
 
 
 def validate_hydrostatic(overrides=None, progress=False):
@@ -67,7 +69,7 @@ def validate_hydrostatic(overrides=None, progress=False):
     weakly compressible profile of the same mass (``hydrostatic.compressible_pressure``), and
     ``error_incompressible`` the same against P_atm + rho0 g (H - y).  ``error_bottom``: |mean P - mean P_ref|
     / (rho0 g H) over the bottom fluid row (the bottom pressure); ``error_bottom_wall``: max |P_floor -
-    P_ref(0)| / (rho0 g H) of the floor's pressure read by the scene's ``pressure_probe`` (``floor_pressure``;
+    P_ref(0)| / (rho0 g H) of the floor's pressure read by the scene's ``pressure_probe`` (``floor_pressures``;
     every probe method in ``error_bottom_wall_by_probe``); in 3-D (``--set dim=3``) that is the case's
     metric (tolerance 1 %), with the profile's max error still within 2 %.  In 3-D the kernel is the quintic
     spline at h = dp unless ``kernel`` or ``h_factor`` is set: its lattice moment sum_j V_j (x_j - x_i) dW/dx
@@ -97,7 +99,7 @@ def validate_hydrostatic(overrides=None, progress=False):
     p_bot_ref = float(np.mean(hydrostatic.compressible_pressure(s.model.physics.eos, s.params, H, y[bottom])))
     err_bot = abs(p_bot - p_bot_ref) / scale
     floor_ref = float(hydrostatic.compressible_pressure(s.model.physics.eos, s.params, H, 0.0))
-    floor = {m: floor_pressure(s, res.state, m) for m in PROBES}
+    floor = floor_pressures(s, res.state)
     err_floor = {m: float(np.max(np.abs(v - floor_ref)) / scale) for m, v in floor.items()}
     extra = dict(v_max=vmax, v_max_tolerance=vlim, error_incompressible=err_inc, surface_depth_m=D,
                  error_bottom=err_bot, bottom_pressure_pa=p_bot, bottom_pressure_ref_pa=p_bot_ref, dim=cfg.dim,
