@@ -203,3 +203,29 @@ def markdown(result) -> str:
                          f"{c['steps_per_s_on']:.0f} | {c['ratio_on_off']:.2f} | {c.get('cpu_ratio_on_off', float('nan')):.2f} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def probe_markdown(result, term="wall_probe") -> str:
+    """The wall-probe table of docs/accuracy.md: per pressure case and spacing the RMS, first-peak and arrival
+    errors read by every probe method on the same run, and the hydrostatic floor's pressure error per method."""
+    t = result["terms"][term]
+    methods = list(t["cases"]["buchner_pressure"]["on_rows"][0]["by_probe"])
+    lines = ["| case | dp (m) | " + " | ".join(f"{m}: RMS / peak / arrival" for m in methods) + " |",
+             "|---|---|" + "---|" * len(methods)]
+    for case in ("buchner_pressure", "lobovsky_pressure"):
+        for k, row in enumerate(t["cases"][case]["on_rows"]):
+            cells = [f"{100 * b['error']:.1f} % / {100 * b['peak_error']:+.1f} % / {100 * b['arrival_error']:+.1f} %"
+                     for b in (row["by_probe"][m] for m in methods)]
+            lines.append(f"| {case if k == 0 else ''} | {row['dp']:.3g} | " + " | ".join(cells) + " |")
+    lines += ["", "| hydrostatic dp (m) | profile error | bottom fluid row | " +
+              " | ".join(f"floor, {m}" for m in methods) + " |", "|---|---|---|" + "---|" * len(methods)]
+    for row in t["cases"]["hydrostatic"]["on_rows"]:
+        fl = row["error_bottom_wall_by_probe"]
+        lines.append(f"| {row['dp']:.3g} | {100 * row['error']:.3g} % | {100 * row['error_bottom']:.3g} % | " +
+                     " | ".join(f"{100 * fl[m]:.3g} %" for m in methods) + " |")
+    lines += ["", "| scene (finest spacing) | particles | steps/s, Shepard probe | steps/s, wall probe | "
+                  "ratio (wall) | ratio (CPU) |", "|---|---|---|---|---|---|"]
+    for scene, c in t["cost"].items():
+        lines.append(f"| {scene} ({c['dp']:.3g} m) | {c['n_particles']} | {c['steps_per_s_off']:.0f} | "
+                     f"{c['steps_per_s_on']:.0f} | {c['ratio_on_off']:.2f} | {c['cpu_ratio_on_off']:.2f} |")
+    return "\n".join(lines) + "\n"
