@@ -209,7 +209,7 @@ def run_sph(scene, cfg, setup, out: Path, progress=True, frames=20, resume=False
     last = res.frames[-1][1] if res.frames else None
     if last is not None:
         plot_particles(out / "final.png", last["pos"], last["speed"], f"{scene} t = {res.n_steps * float(setup.params.dt):.3g} s",
-                       is_fluid=last["is_fluid"])
+                       is_fluid=last["is_fluid"], body_id=last.get("body_id"))
     if animate and res.frames:
         series = read_frames(out / "particles.pvd") if resume else res.frames  # resumed: the whole run from disk
         animate_particles(out / "animation.gif", series, title=scene, max_frames=60)

@@ -6,12 +6,14 @@ and the derivative over a short horizon; writes studies/results/bodies_gradient.
 ``restitution``: d(run-out of the second block)/d(restitution coefficient e) of two blocks one dp apart, the
 first pushed by the surge into the second (the block-block contact, and the floor contacts, see e): the
 forward-mode derivative (jvp of the whole run) of the run-out at every step against central FD at two steps
-(eps, eps/2) over a horizon scan; the horizon is the longest time at which the two FD estimates agree within
-2 % and the AD is within 5 % of the FD; reverse mode (grad) checked at that horizon.  Writes
+(eps = 1e-4 and eps/10) over a horizon scan; the horizon is the longest time at which the two FD estimates agree
+within 2 % and the AD is within 5 % of the FD; reverse mode (grad) checked at that horizon.  The run-out is
+piecewise smooth in e (contact points touch and leave the floor, the calibrated damping interpolates a table),
+so a coarse FD (``coarse_eps`` = 0.01, also recorded) averages over its kinks and differs from both.  Writes
 studies/results/bodies_gradient_restitution.json.
 
     PYTHONPATH=. python studies/bodies_gradient.py [density] [--dp 0.02] [--t-end 0.25]
-    PYTHONPATH=. python studies/bodies_gradient.py restitution [--dp 0.02] [--t-end 0.5]
+    PYTHONPATH=. python studies/bodies_gradient.py restitution [--dp 0.02] [--t-end 0.6] [--horizons 12]
 """
 
 from __future__ import annotations
@@ -102,7 +104,7 @@ def restitution_series_fn(setup, nbrs, n_steps=None):
     return f
 
 
-def compute_restitution(dp=0.02, t_end=0.5, e=0.3, eps=0.02, n_horizons=10):
+def compute_restitution(dp=0.02, t_end=0.5, e=0.3, eps=1e-4, n_horizons=10, coarse_eps=0.01):
     """The horizon scan of d(run-out of block 1)/de (module doc); needs x64 on."""
     setup = restitution_setup(dp, t_end, e)
     fn = nb.make(setup.model.spec)
@@ -118,7 +120,7 @@ def compute_restitution(dp=0.02, t_end=0.5, e=0.3, eps=0.02, n_horizons=10):
     (_, tan) = jax.jit(lambda x: jax.jvp(lambda y: f(y)[0], (x,), (jnp.ones_like(x),)))(jnp.asarray(e))
     t_jvp = time.perf_counter() - t0
     fd = {}
-    for h in (eps, 0.5 * eps):
+    for h in (eps, 0.1 * eps, coarse_eps):
         hi, lo = fj(e + h)[0], fj(e - h)[0]
         fd[h] = (hi - lo) / (2 * h)
     dt = float(setup.params.dt)
@@ -127,12 +129,12 @@ def compute_restitution(dp=0.02, t_end=0.5, e=0.3, eps=0.02, n_horizons=10):
     block = 1
     rows = []
     for k in ks:
-        ad, f1, f2 = float(tan[k, block]), float(fd[eps][k, block]), float(fd[0.5 * eps][k, block])
+        ad, f1, f2 = float(tan[k, block]), float(fd[eps][k, block]), float(fd[0.1 * eps][k, block])
         rows.append(dict(t=(k + 1) * dt, step=int(k + 1), runout=float(base[k, block]), ad=ad, fd_eps=f1,
-                         fd_half_eps=f2, fd_spread=abs(f1 - f2) / max(abs(f2), 1e-300),
-                         ad_vs_fd=abs(ad - f2) / max(abs(f2), 1e-300)))
+                         fd_tenth_eps=f2, fd_coarse=float(fd[coarse_eps][k, block]),
+                         fd_spread=abs(f1 - f2) / max(abs(f2), 1e-300), ad_vs_fd=abs(ad - f1) / max(abs(f1), 1e-300)))
     for r in rows:  # the block has not moved yet: e has no effect (both zero to round-off)
-        r["no_effect"] = abs(r["fd_half_eps"]) < 1e-9 and abs(r["ad"]) < 1e-9
+        r["no_effect"] = abs(r["fd_eps"]) < 1e-9 and abs(r["ad"]) < 1e-9
     good = [r for r in rows if not r["no_effect"] and r["fd_spread"] < 0.02 and r["ad_vs_fd"] < 0.05]
     # the horizon: the last time of the leading run of good rows (a later agreement after a failure is chance)
     horizon = None
@@ -149,7 +151,7 @@ def compute_restitution(dp=0.02, t_end=0.5, e=0.3, eps=0.02, n_horizons=10):
     touch = np.flatnonzero(np.asarray(gap) < 1e-3 * dp)
     out = dict(parameter="restitution", dp=dp, t_end=t_end, dt=dt, n_steps=n,
                n_particles=int(setup.state0.pos.shape[0]), block_size=s, block_gap=dp, block_density=1200.0,
-               friction=0.4, restitution=e, fd_eps=eps, observed="run-out of the second (downstream) block, m",
+               friction=0.4, restitution=e, fd_eps=eps, fd_tenth_eps=0.1 * eps, fd_coarse_eps=coarse_eps, observed="run-out of the second (downstream) block, m",
                first_block_contact_t=float((touch[0] + 1) * dt) if touch.size else None,
                rows=rows, n_good=len(good), horizon=horizon,
                forward_wall_s_with_compile=t_fwd, jvp_wall_s_with_compile=t_jvp, dtype="float64")
@@ -158,8 +160,8 @@ def compute_restitution(dp=0.02, t_end=0.5, e=0.3, eps=0.02, n_horizons=10):
         g = restitution_series_fn(setup, nbrs, kh)
         t0 = time.perf_counter()
         val, grad = jax.jit(jax.value_and_grad(lambda x: g(x)[0][-1, block]))(jnp.asarray(e))
-        out.update(grad_at_horizon=float(grad), grad_vs_fd=abs(float(grad) - horizon["fd_half_eps"])
-                   / abs(horizon["fd_half_eps"]), grad_wall_s_with_compile=time.perf_counter() - t0,
+        out.update(grad_at_horizon=float(grad), grad_vs_fd=abs(float(grad) - horizon["fd_eps"])
+                   / abs(horizon["fd_eps"]), grad_wall_s_with_compile=time.perf_counter() - t0,
                    runout_at_horizon_check=float(val))
     return out
 
@@ -170,10 +172,11 @@ def main(argv=None):
     ap.add_argument("--dp", type=float, default=0.02)
     ap.add_argument("--t-end", type=float, default=None)
     ap.add_argument("--eps", type=float, default=None)
+    ap.add_argument("--horizons", type=int, default=12, help="restitution: times of the horizon scan")
     a = ap.parse_args(argv)
     jaxsph.enable_x64()
     if a.which == "restitution":
-        data = compute_restitution(a.dp, a.t_end or 0.5, eps=a.eps or 0.02)
+        data = compute_restitution(a.dp, a.t_end or 0.5, eps=a.eps or 1e-4, n_horizons=a.horizons)
         name = "bodies_gradient_restitution.json"
     else:
         data = compute(a.dp, a.t_end or 0.25, a.eps or 5.0)

@@ -45,6 +45,7 @@ from jaxsph.io import animate_particles, plot_particles, plot_series, plot_xy, w
 from jaxsph.observables import energy_budget
 from jaxsph.run import FATAL_DEFAULT, RunDir, batched_rollout, simulate
 from jaxsph.scenes.common import Setup
+from jaxsph.scenes.tank_bodies import body_frame_arrays
 from jaxsph.scenes.waterfall import PAPER, Waterfall, WaterfallConfig
 from jaxsph.sharding import mesh_for, n_devices, shard_batch, unpad
 
@@ -72,8 +73,27 @@ def _frame_fields(wf: Waterfall):
                "speed": np.linalg.norm(vel, axis=-1), "is_fluid": np.asarray(wf.active(state, consts))}
         if state.status is not None:
             out["status"] = np.asarray(state.status, np.int32)  # 0 parked, 1 inflow buffer, 2 flowing / wall
+        if state.bodies is not None:  # rocks (debris): body id, velocity and force on their particles
+            out.update(body_frame_arrays(state, consts, wf.layout.n_fluid))
         return out
     return fields
+
+
+def _debris_summary(wf: Waterfall, o: dict, t) -> dict:
+    """The rocks of a debris run: start and end centres (m, physical), end speeds, which passed the ledge (centre
+    past the edge and below the ledge top) and when, and their masses (kg/m)."""
+    lay, cfg = wf.layout, wf.cfg
+    bp, bv = o["body_pos"], o["body_vel"]
+    over = (bp[..., 0] > lay.x_edge) & (bp[..., 1] < cfg.height)
+    first = [float(t[np.argmax(c)]) if c.any() else None for c in over.T]
+    bc = wf.consts.bodies
+    return dict(n=len(lay.rocks), shape=cfg.debris_shape, size=cfg.debris_size, density=cfg.debris_density,
+                restitution=cfg.debris_restitution, friction=cfg.debris_friction, stiffness=wf.rock_stiffness,
+                n_body_particles=lay.n_body, start=[list(r.centre) for r in lay.rocks], end=bp[-1].tolist(),
+                speed_end=np.linalg.norm(bv[-1], axis=-1).tolist(), over_ledge_end=over[-1].tolist(),
+                over_ledge_first_t=first, mass_kg_per_m=np.asarray(bc.rho * bc.area).tolist(),
+                walls="contact segments: back wall, shelf, ledge face, floor, debris screen at the weir "
+                      "(jaxsph.scenes.waterfall_debris)")
 
 
 def _limits(wf: Waterfall, lot: bool = False):
@@ -118,7 +138,7 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
     SimulationError is caught and reported in the summary ("failed"), with no series.
     """
     cfg = make_config(overrides)
-    wf = Waterfall(cfg, energy_diagnostics=True)
+    wf = Waterfall(cfg, energy_diagnostics=cfg.debris == 0)  # the diagnostics do not cover rigid bodies
     p = wf.params()
     H = cfg.height
     s0 = wf.initial_state(H)
@@ -148,7 +168,7 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
         rd.close()
     o = {k: np.asarray(v, float) for k, v in res.observables.items()}
     t = res.times
-    obs0 = {k: float(v) for k, v in observe(s0, p, wf.consts).items()}
+    obs0 = {k: float(v) for k, v in observe(s0, p, wf.consts).items() if np.ndim(v) == 0}
     e0 = obs0["E_total"]
     inflow = "E_in" in o
     first = lambda k: np.concatenate([[obs0[k]], o[k]])
@@ -168,9 +188,9 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
         n_zone_mean=float(o["n_zone"].mean()),
         E_total_0=e0, E_total_end=float(o["E_total"][-1]), E_dissipated_end=budget["E_dissipated_end"],
         E_in_end=float(o["E_in"][-1]) if inflow else None, E_out_end=float(o["E_out"][-1]) if inflow else None,
-        inlet_pressure_work_end=float(supply_terms["open_boundary"][-1]) if inflow else None,
+        inlet_pressure_work_end=float(supply_terms["open_boundary"][-1]) if "open_boundary" in supply_terms else None,
         inlet_pressure_work_hydrostatic_end=float(wf.inflow_work(t[-1])) if inflow else None,
-        feed_elastic_end=float(supply_terms["feed_elastic"][-1]) if inflow else None,
+        feed_elastic_end=float(supply_terms["feed_elastic"][-1]) if "feed_elastic" in supply_terms else None,
         n_flowing_end=int(o["n_flowing"][-1]) if inflow else None,
         work_end=budget["W_end"], dissipated_end={k: -v for k, v in budget["W_end"].items()},
         budget_residual=budget["residual_max"], budget_residual_end=budget["residual_end"],
@@ -189,6 +209,9 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
     for k in ("E_zone", "E_zone_smooth", "E_total", "E_kin", "n_zone") + (("E_in", "E_out", "n_flowing") if inflow else ()):
         summary["series"]["t"], summary["series"][k] = _sub(t, o[k])
     summary["series"]["budget_residual"] = _sub(t, budget["residual"][1:])[1]
+    if cfg.debris:
+        summary.update(debris=_debris_summary(wf, o, t), budget_note="debris: the energy diagnostics are off (they "
+                       "do not cover rigid bodies); the budget holds no work terms")
     if inflow:
         steady = t >= STEADY_FROM_S
         summary.update(steady_from_s=STEADY_FROM_S, E_mean_steady=float(o["E_zone"][steady].mean()) if steady.any() else None,
@@ -219,7 +242,7 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
             path = out / f"snapshot_t{tt:.2f}.png"
             plot_particles(path, f["pos"], color=f["speed"], is_fluid=f["is_fluid"], rect=wf.zone(H), xlim=xl,
                            ylim=yl, vmin=0.0, vmax=vmax, title=f"H = {H} m, t = {tt:.2f} s (001 fig. 6)",
-                           figsize=(9.0, 5.5))
+                           figsize=(9.0, 5.5), body_id=f.get("body_id"))
             snaps.append(path.name)
         if not resume:  # an earlier run's snapshots at other times
             for stale in set(f.name for f in out.glob("snapshot_t*.png")) - set(snaps):

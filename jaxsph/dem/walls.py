@@ -52,3 +52,39 @@ def wall_geometry(planes, pos, radius):
     nrm, off = plane_arrays(planes, pos.dtype)
     dist = pos @ nrm.T - off[None, :]
     return radius[:, None] - dist, nrm, dist
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A static (hashable) 2-D wall segment from ``a`` to ``b`` (m), for walls that are not whole planes (the
+    waterfall's ledge).  A particle of radius R at x touches it where its distance d to the segment's closest
+    point c is under R: overlap delta = R - d, normal (x - c) / d (from the wall to the particle; at an end
+    point the segment is rounded).  ``cap_a`` / ``cap_b``: the end point belongs to this segment; a corner
+    shared by two segments of a polyline is given to one of them, so that a particle off a convex corner
+    touches it once."""
+    a: tuple
+    b: tuple
+    cap_a: bool = True
+    cap_b: bool = True
+
+
+def segment_geometry(segments, pos, radius):
+    """Overlap (N, W), normals (N, W, 2) and closest-point parameters t in [0, 1] (N, W) of every particle
+    (``pos`` (N, 2), ``radius`` (N,)) with every segment (``Segment``); an end point not capped gives no
+    contact (overlap -1)."""
+    dtype = pos.dtype
+    a = jnp.asarray([s.a for s in segments], dtype)
+    b = jnp.asarray([s.b for s in segments], dtype)
+    ab = b - a
+    t = jnp.clip((((pos[:, None, :] - a[None]) * ab[None]).sum(-1)) / (ab * ab).sum(-1)[None], 0.0, 1.0)
+    c = a[None] + t[..., None] * ab[None]
+    d = pos[:, None, :] - c
+    dist2 = (d * d).sum(-1)
+    ok = dist2 > 0.0
+    dist = jnp.sqrt(jnp.where(ok, dist2, 1.0))
+    nrm = jnp.where(ok[..., None], d / dist[..., None], 0.0)
+    cap_a = jnp.asarray([s.cap_a for s in segments])
+    cap_b = jnp.asarray([s.cap_b for s in segments])
+    keep = ok & ((t > 0.0) | cap_a[None]) & ((t < 1.0) | cap_b[None])
+    delta = jnp.where(keep, radius[:, None] - dist, -1.0)
+    return delta, nrm, t

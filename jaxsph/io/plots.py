@@ -17,6 +17,7 @@ from matplotlib.patches import Rectangle
 from jaxsph.io.atomic import atomic_path
 
 WALL_COLOR = "0.6"
+BODY_COLOR = "#8b4513"  # rigid bodies (rocks, blocks): brown
 FIGSIZE = (6.4, 4.8)   # inches
 DPI = 120
 
@@ -59,16 +60,19 @@ def plot_series(path, t, series: dict, xlabel: str = "time (s)", ylabel: str = "
 
 def plot_particles(path, pos, color=None, title: str = "", cmap: str = "viridis", clabel: str = "speed (m/s)",
                    is_fluid=None, xlim=None, ylim=None, rect=None, axes: tuple[int, int] | None = None,
-                   vmin=None, vmax=None, size: float | None = None, figsize=FIGSIZE, dpi: int = DPI) -> Path:
+                   vmin=None, vmax=None, size: float | None = None, figsize=FIGSIZE, dpi: int = DPI,
+                   body_id=None) -> Path:
     """Scatter snapshot of particles with equal aspect.
 
     ``pos`` (N, dim) in m; ``color`` (N,) values for the fluid (colorbar ``clabel``) or None; wall
     particles (``is_fluid`` False) drawn grey; ``rect`` = (x0, x1, y0, y1) zone outlined in m;
-    ``axes`` picks the plotted pair of coordinates (default (0, dim-1): the vertical is the last axis).
+    ``axes`` picks the plotted pair of coordinates (default (0, dim-1): the vertical is the last axis);
+    ``body_id`` (N,) int (-1 off the bodies, as the frames of a body scene carry it): the rigid bodies'
+    particles drawn in BODY_COLOR over the walls.
     """
     fig, ax = new_figure(figsize)
     draw_particles(ax, pos, color, cmap=cmap, clabel=clabel, is_fluid=is_fluid, axes=axes, vmin=vmin,
-                   vmax=vmax, size=size, colorbar=True)
+                   vmax=vmax, size=size, colorbar=True, body_id=body_id)
     if xlim is not None:
         ax.set_xlim(*xlim)
     if ylim is not None:
@@ -93,7 +97,7 @@ def _axes_pair(pos, axes):
 
 
 def draw_particles(ax, pos, color=None, cmap="viridis", clabel="", is_fluid=None, axes=None, vmin=None,
-                   vmax=None, size=None, colorbar=True):
+                   vmax=None, size=None, colorbar=True, body_id=None):
     """Draw particles on ``ax``; returns (fluid scatter, wall scatter or None).  See plot_particles."""
     pos = _np(pos)
     if pos.ndim != 2:
@@ -103,9 +107,13 @@ def draw_particles(ax, pos, color=None, cmap="viridis", clabel="", is_fluid=None
     fluid = np.ones(n, bool) if is_fluid is None else np.asarray(is_fluid, bool)
     s = marker_size(n, tuple(ax.figure.get_size_inches())) if size is None else size
     walls = None
-    if (~fluid).any():
-        walls = ax.scatter(pos[~fluid, i], pos[~fluid, j], s=s, c=WALL_COLOR, marker="s", linewidths=0,
-                           label="wall")
+    body = np.zeros(n, bool) if body_id is None else np.asarray(body_id) >= 0
+    if (~fluid & ~body).any():
+        walls = ax.scatter(pos[~fluid & ~body, i], pos[~fluid & ~body, j], s=s, c=WALL_COLOR, marker="s",
+                           linewidths=0, label="wall")
+    if body.any():
+        ax.scatter(pos[body, i], pos[body, j], s=max(s, 4.0), c=BODY_COLOR, marker="o", linewidths=0,
+                   label="body", zorder=3)
     if color is None:
         sc = ax.scatter(pos[fluid, i], pos[fluid, j], s=s, c="C0", linewidths=0)
     else:

@@ -77,17 +77,7 @@ def build_tank(cfg: BodySettings, blocks, tank_length, wall_height, bodies, v_re
     ph = physics_from(cfg, bodies=bm)
     p = params_from(cfg, ph, v_ref)
     dt = float(p.dt)
-    if cfg.contact_law == "linear":
-        k = cfg.stiffness if cfg.stiffness is not None else bd.auto_stiffness(bodies, dp, dt)
-    else:
-        k = 0.0
-        cl.check_restitution("hertz", cfg.restitution)
-    lim = bd.contact_dt_limit(bm, bodies, dp, k, cfg.youngs, cfg.poisson, v_ref)
-    if dt > lim * (1 + 1e-9):
-        raise ConfigError(f"dt: {dt:.4g} s is above the body contact limit {lim:.4g} s (t_c/{bd.CONTACT_STEPS}; "
-                          "lower the stiffness or the youngs modulus, or dt)")
-    if cfg.contact_law == "linear":
-        cl.check_restitution("linear", cfg.restitution)
+    k, lim = contact_stiffness(bm, bodies, dp, dt, v_ref, cfg.stiffness, cfg.youngs, cfg.poisson, cfg.restitution)
     box = (tank_length + 2 * margin, wall_height + 2 * margin)
     spec = NeighborSpec(box=box, cutoff=ph.cutoff, skin=0.3 * dp)
     rho = np.full(len(pos), float(p.rho0))
@@ -115,6 +105,43 @@ def build_tank(cfg: BodySettings, blocks, tank_length, wall_height, bodies, v_re
     return Setup(model, p, state, consts, n, info)
 
 
+def contact_stiffness(bm: bd.BodyModel, bodies, dp, dt, v_ref, stiffness, youngs, poisson, restitution,
+                      prefix=""):
+    """(linear stiffness k (N/m per point; 0 for hertz), contact time-step limit (s)) of the bodies: ``stiffness``
+    None picks the k whose contact lasts 2 CONTACT_STEPS steps of ``dt``; a ``dt`` above the limit and a
+    restitution outside the calibrated range are refused (ConfigError naming ``prefix`` + the field)."""
+    if bm.contact_law == "linear":
+        k = stiffness if stiffness is not None else bd.auto_stiffness(bodies, dp, dt)
+    else:
+        k = 0.0
+        cl.check_restitution("hertz", restitution, field=prefix + "restitution")
+    lim = bd.contact_dt_limit(bm, bodies, dp, k, youngs, poisson, v_ref)
+    if dt > lim * (1 + 1e-9):
+        raise ConfigError(f"dt: {dt:.4g} s is above the body contact limit {lim:.4g} s (t_c/{bd.CONTACT_STEPS}; "
+                          f"lower the {prefix}stiffness or the {prefix}youngs modulus, or dt)")
+    if bm.contact_law == "linear":
+        cl.check_restitution("linear", restitution, field=prefix + "restitution")
+    return k, lim
+
+
+def body_frame_arrays(state, consts, n_fluid: int):
+    """body_id (N,) int32 (-1 off the bodies), body_vel (N, 2) m/s and body_force (N, 2) N/m (mass x the last
+    acceleration: fluid + gravity + contacts) of every particle, for the frames of a body scene."""
+    bc = consts.bodies
+    n = state.pos.shape[0]
+    owner = np.asarray(bc.owner)
+    rows = slice(n_fluid, n_fluid + len(owner))
+    bid = np.full(n, -1, np.int32)
+    bid[rows] = owner
+    b = np.asarray(state.bodies)
+    m = np.asarray(bc.rho * bc.area)
+    bv = np.zeros((n, 2), b.dtype)
+    bf = np.zeros((n, 2), b.dtype)
+    bv[rows] = b[owner][:, bd.V]
+    bf[rows] = (m[:, None] * b[:, bd.A])[owner]
+    return dict(body_id=bid, body_vel=bv, body_force=bf)
+
+
 def body_observer(setup: Setup):
     """observe(state, params, consts) -> {"body_pos": (B, 2) m, "body_vel": (B, 2) m/s, "body_angle": (B,) rad}
     (positions in the tank frame)."""
@@ -138,18 +165,6 @@ def frame_fields(setup: Setup):
 
     def fields(state, p, consts):
         out = fields0(state, p, consts)
-        bc = consts.bodies
-        n = state.pos.shape[0]
-        owner = np.asarray(bc.owner)
-        rows = slice(n_f, n_f + len(owner))
-        bid = np.full(n, -1, np.int32)
-        bid[rows] = owner
-        b = np.asarray(state.bodies)
-        m = np.asarray(bc.rho * bc.area)
-        bv = np.zeros((n, 2), b.dtype)
-        bf = np.zeros((n, 2), b.dtype)
-        bv[rows] = b[owner][:, bd.V]
-        bf[rows] = (m[:, None] * b[:, bd.A])[owner]
-        out.update(body_id=bid, body_vel=bv, body_force=bf)
+        out.update(body_frame_arrays(state, consts, n_f))
         return out
     return fields

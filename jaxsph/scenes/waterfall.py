@@ -53,7 +53,10 @@ from jaxsph.integrate import choose_dt
 from jaxsph.neighbors import NeighborSpec
 from jaxsph.params import SPHParams
 from jaxsph.scenes.geometry import check_particle_budget
+from jaxsph.scenes import waterfall_debris as wd
 from jaxsph.scenes.common import Setup, SPHSettings, check_dtype, hydrostatic_density, n_steps_for, physics_from
+from jaxsph.scenes.tank_bodies import contact_stiffness
+from jaxsph.sph import bodies as bd
 from jaxsph.sph import energy
 from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
@@ -94,6 +97,15 @@ class WaterfallConfig(SPHSettings):
     t_end: float = setting(2.2, "s", 0.0, None, "end time (001: 2.2 s)")
     g: float = setting(9.8, "m/s^2", 0.0, None, "gravity (001: 9.8)", lo_open=False)
     alpha: float = setting(0.05, "-", 0.0, 10.0, "artificial viscosity", lo_open=False)
+    debris: int = setting(0, "-", 0, None, "rigid rocks carried in by the inflow over the ledge (0: none, "
+                          "nothing of the coupling traced; jaxsph.scenes.waterfall_debris)", lo_open=False)
+    debris_shape: str = setting("disc", choices=wd.SHAPES, doc="debris: rock shape (disc or square box)")
+    debris_size: float = setting(0.03, "m", 0.0, None, "debris: rock diameter (disc) or side (box, whole "
+                                 "particles); at most inflow_depth")
+    debris_density: float = setting(2000.0, "kg/m^3", 0.0, None, "debris: rock density")
+    debris_restitution: float = setting(0.3, "-", 0.0, 1.0, "debris: restitution coefficient of the contacts")
+    debris_friction: float = setting(0.0, "-", 0.0, None, "debris: friction coefficient mu (0: no friction "
+                                     "traced)", lo_open=False)
 
     def validate(self):
         inflow = self.feed == "inflow"
@@ -160,12 +172,13 @@ class Layout:
         self.n_fluid = int(sum(n for _, n in self.blocks))
         walls = [self.n_shelf_x * L, L * self.n_face, L * self.n_back, self.n_floor_x * L, L * self.n_right_y]
         self.n_wall = int(sum(walls))
+        self.n_body = 0  # rocks (debris), set below
         self.n = self.n_fluid + self.n_wall
         check_particle_budget(self.n, 2, dp, "the waterfall")
         if self.n_fluid < 1:
             raise ConfigError(f"dp: {dp:g} m is too coarse, the waterfall's fluid holds no particle")
         # Index of the first top-row shelf particle: its y is H - dp/2 (used to read H back from a state).
-        self.i_shelf = self.n_fluid
+        self.i_shelf = self.n_fluid + self.n_body
         # Physical -> box offsets: x margin for the back wall, y margin for the face's basement.
         margin = L * dp + cutoff
         self.origin = np.array([margin, margin + cfg.height_max + L * dp])
@@ -185,11 +198,24 @@ class Layout:
             self.n_lot_x = int(math.ceil(self.n_fluid / self.n_lot_y))
             x_right = self.x_lot + self.n_lot_x * dp + cutoff + dp
         self.box = (float(self.origin[0] + x_right), box_y)
+        # rocks (debris): body particles after the fluid rows, before the walls (jaxsph.scenes.waterfall_debris)
+        self.y_top = box_y - float(self.origin[1]) - cutoff
+        self.rocks = wd.rocks(cfg, self, cfg.height)
+        self.covered = np.zeros(self.n_fluid, bool)
+        if self.rocks:
+            self.body_parts = bd.place(self.rocks, dp, L)
+            self.n_body = len(self.body_parts[0])
+            self.covered = wd.covered(self, self.rocks, np.asarray(self._lattices(cfg.height, 0.0, 0.0)[0]))
+            self.n = self.n_fluid + self.n_body + self.n_wall
+            check_particle_budget(self.n, 2, dp, "the waterfall")
+            self.i_shelf = self.n_fluid + self.n_body
 
     def fluid_status(self):
-        """(n_fluid,) int8 initial status: 0 parked (reserve), 1 inflow buffer, 2 flowing (3: left the tank)."""
-        return np.concatenate([np.full(n, {"reserve": 0, "buffer": 1}.get(name, 2), np.int8)
-                               for name, n in self.blocks])
+        """(n_fluid,) int8 initial status: 0 parked (reserve, and the cells a rock covers), 1 inflow buffer,
+        2 flowing (3: left the tank)."""
+        st = np.concatenate([np.full(n, {"reserve": 0, "buffer": 1}.get(name, 2), np.int8)
+                             for name, n in self.blocks])
+        return np.where(self.covered, np.int8(0), st)
 
     def lot_physical(self):
         """(n_fluid, 2) physical parking slot of every fluid row (inflow feed)."""
@@ -198,7 +224,18 @@ class Layout:
                          self.y_lot + self.dp * (i % self.n_lot_y + 0.5)], -1)
 
     def fluid_physical(self, H, u_in: float = 0.0, d_in: float = 0.0):
-        """(n_fluid, 2) physical positions, depths below the local free surface, (n_fluid, 2) initial velocities."""
+        """(n_fluid, 2) physical positions, depths below the local free surface, (n_fluid, 2) initial velocities;
+        the cells a rock covers start parked on their slot of the reserve lot."""
+        pos, depth, vel = self._lattices(H, u_in, d_in)
+        if self.covered.any():
+            c = self.covered
+            pos = jnp.where(jnp.asarray(c)[:, None], jnp.asarray(self.lot_physical(), pos.dtype), pos)
+            depth = np.where(c, 0.0, depth)
+            vel = np.where(c[:, None], 0.0, vel)
+        return pos, depth, vel
+
+    def _lattices(self, H, u_in: float = 0.0, d_in: float = 0.0):
+        """``fluid_physical`` before the rocks' cells are parked."""
         dp = self.dp
 
         def lattice(nx, ny, x0, y0, y_h, depth, u):
@@ -301,6 +338,11 @@ class Waterfall:
         self.layout = Layout(self.rcfg, self.physics.cutoff)
         self.dtype = jnp.dtype(cfg.dtype)
         self.spec = NeighborSpec(box=self.layout.box, cutoff=self.physics.cutoff, skin=0.3 * cfg.dp)
+        body_consts = None
+        if self.layout.rocks:
+            if energy_diagnostics:
+                raise ConfigError("debris: the energy diagnostics do not cover rigid bodies; run with debris=0")
+            body_consts = self._rocks_model()
         self.engine = make_model(self.physics, self.spec,
                                  self.make_outside(),
                                  n_fluid=self.layout.n_fluid)
@@ -315,8 +357,28 @@ class Waterfall:
             nrm = np.zeros((self.layout.n, 2))
             nrm[~is_fluid] = normal
             nrm = jnp.asarray(nrm, self.dtype)
-        self.consts = Consts(jnp.asarray(is_fluid), nrm)
+        self.consts = Consts(jnp.asarray(is_fluid), nrm) if body_consts is None else \
+            Consts(jnp.asarray(is_fluid), nrm, body_consts)
         self.n_steps = n_steps_for(cfg.t_end, float(params_for(cfg, self.physics).dt))
+
+    def _rocks_model(self):
+        """Declare the rocks in ``self.physics`` (``bodies.BodyModel`` with the ledge's contact segments) and
+        return their ``BodyConsts`` (linear contact, stiffness whose contact lasts 2 CONTACT_STEPS steps)."""
+        cfg, lay = self.cfg, self.layout
+        org = lay.origin
+        rocks = [bd.Body(r.shape, tuple(np.asarray(r.centre) + org), r.size, r.density, r.angle, r.velocity)
+                 for r in lay.rocks]
+        segs = wd.segments(lay, cfg.height, lay.y_top, org)
+        bm = bd.BodyModel(len(rocks), lay.n_body, "linear", cfg.debris_friction > 0.0, (), len(rocks) > 1,
+                          segments=segs)
+        self.physics = dataclasses.replace(self.physics, bodies=bm)
+        dt = float(params_for(cfg, self.physics).dt)
+        k, lim = contact_stiffness(bm, rocks, cfg.dp, dt, v_ref_of(self.rcfg), None, 0.0, 0.3,
+                                   cfg.debris_restitution, prefix="debris_")
+        self.rock_stiffness, self.rock_dt_limit = k, lim
+        _, owner, offset, surface, _ = lay.body_parts
+        return bd.body_consts(rocks, owner, offset, surface, cfg.dp, k, 0.0, 0.3, cfg.debris_restitution,
+                              cfg.debris_friction, self.dtype)
 
     def make_outside(self, H=None):
         """Fluid inside a wall: more than one spacing past its surface, i.e. beyond the first wall layer.
@@ -373,7 +435,7 @@ class Waterfall:
             k = energy.terms(self.physics, True).index("feed_elastic")
             work = work.at[k].add((e_in - e_out).astype(work.dtype))
         return State(full(pos, new.pos), full(vel, new.vel), None if rho is None else full(r_f, new.rho),
-                     full(st, old.status), ledger, work)
+                     full(st, old.status), ledger, work, new.bodies)
 
     def feed_fluid(self, pos, vel, rho, st, old_pos, H, ledger, p):
         """``feed`` on the fluid rows only: (pos, vel, rho, status, ledger) after the open boundaries."""
@@ -452,18 +514,27 @@ class Waterfall:
         lay, cfg = self.layout, self.cfg
         fluid, depth, vel = lay.fluid_physical(H, cfg.inflow_velocity, cfg.inflow_depth)
         walls, _ = lay.walls_physical(H)
-        pos = jnp.concatenate([fluid, walls]).astype(self.dtype) + jnp.asarray(lay.origin, self.dtype)
-        vel = jnp.asarray(np.concatenate([vel, np.zeros((lay.n_wall, 2))]), self.dtype)
+        parts, vparts, body0 = [fluid], [vel], None
+        if lay.n_body:  # the rocks ride on the ledge: y + (H - height)
+            pos_b, owner, _, _, b0 = lay.body_parts
+            lift = jnp.stack([jnp.zeros_like(H), H - cfg.height])
+            parts.append(jnp.asarray(pos_b) + lift)
+            vparts.append(b0[owner][:, bd.V])
+            body0 = jnp.asarray(b0, self.dtype)
+            body0 = body0.at[:, bd.X].set(body0[:, bd.X] + (jnp.asarray(lay.origin) + lift).astype(self.dtype))
+        parts.append(walls)
+        pos = jnp.concatenate(parts).astype(self.dtype) + jnp.asarray(lay.origin, self.dtype)
+        vel = jnp.asarray(np.concatenate(vparts + [np.zeros((lay.n_wall, 2))]), self.dtype)
         p = params_for(self.cfg, self.physics, H)
-        d = np.concatenate([depth, np.zeros(lay.n_wall)])
+        d = np.concatenate([depth, np.zeros(lay.n_body + lay.n_wall)])
         rho = hydrostatic_density(self.physics, p, jnp.asarray(d, self.dtype))
         rho = jnp.where(self.consts.is_fluid, rho, self.cfg.rho0).astype(self.dtype)
         rho = rho if self.physics.density == "continuity" else None
         if not lay.inflow:
             state = State(pos, vel, rho)
         else:
-            status = jnp.asarray(np.concatenate([lay.fluid_status(), np.full(lay.n_wall, 2, np.int8)]))
-            state = State(pos, vel, rho, status, jnp.zeros((2,), self.dtype))
+            status = jnp.asarray(np.concatenate([lay.fluid_status(), np.full(lay.n_body + lay.n_wall, 2, np.int8)]))
+            state = State(pos, vel, rho, status, jnp.zeros((2,), self.dtype), bodies=body0)
         return energy.with_work(state, self.physics) if self.physics.energy_diagnostics else state
 
     def active(self, state: State, consts: Consts):
@@ -501,6 +572,8 @@ class Waterfall:
         State without ``status``."""
         if kind not in self.RESTARTS:
             raise ValueError(f"restart: unknown '{kind}', allowed: {', '.join(self.RESTARTS)}")
+        if self.layout.n_body:
+            raise ConfigError("debris: the height tangent holds no rocks; run the height gradients with debris=0")
         lay, cfg, dp = self.layout, self.cfg, self.cfg.dp
         dt_ = state.pos.dtype
         H = self.height_of(state)
@@ -563,6 +636,9 @@ class Waterfall:
             if state.work is not None:
                 out.update({f"W_{k}": v for k, v in energy.work_dict(state.work, self.physics,
                                                                       state.status is not None).items()})
+            if state.bodies is not None:
+                out["body_pos"] = state.bodies[:, bd.X] - org
+                out["body_vel"] = state.bodies[:, bd.V]
             return out
         return observe
 

@@ -23,7 +23,8 @@ The extrapolation at step n uses A and alpha of step n - 1 (explicit).  Leapfrog
 
 Contacts (``jaxsph.dem.contact``): the outer layer of a body's particles are spheres of radius dp/2 (the outline
 lies dp/2 outside their centres), against the tank's analytic planes (``jaxsph.dem.walls.Plane``, at the fluid's
-wall surface) with m* = M_b, R* = dp/2, and against the surface particles of other bodies (all pairs, m* =
+wall surface) and wall segments (``jaxsph.dem.walls.Segment``: the waterfall's ledge) with m* = M_b, R* = dp/2,
+and against the surface particles of other bodies (all pairs, m* =
 M_a M_b / (M_a + M_b), R* = dp/4).  Normal law: linear (k per contact point, N/m per metre of depth in 2-D) or
 Hertz (E*, Poisson), damping calibrated to the restitution e (``contact.damping``); several points of a flat face
 touching at once damp more than e says (the effective damping ratio grows as sqrt(points)).  Friction (only when
@@ -66,13 +67,15 @@ class BodyModel:
     """Static (hashable) declaration of a scene's rigid bodies: ``n_bodies`` bodies made of ``n_particles``
     particles (rows n_fluid .. n_fluid + n_particles), ``contact_law`` linear | hertz, ``friction`` (traced only
     when True), ``planes`` the tank's walls for the contacts, ``body_contact`` body-body contacts (only with two
-    or more bodies), ``damping`` calibrated | formula (``jaxsph.dem.contact``)."""
+    or more bodies), ``damping`` calibrated | formula (``jaxsph.dem.contact``), ``segments`` wall segments
+    (``jaxsph.dem.walls.Segment``, 2-D) for walls that are not whole planes."""
     n_bodies: int
     n_particles: int
     contact_law: str = "linear"
     friction: bool = False
     planes: tuple = ()
     body_contact: bool = True
+    segments: tuple = ()
     damping: str = "calibrated"
 
     def __post_init__(self):
@@ -362,6 +365,19 @@ def contact_forces(bm: BodyModel, body, bc: BodyConsts, r_s, pos_s, vel_s, dt, d
         if bm.friction:
             vt = vel_s[:, None, :] - vn[..., None] * nrm[None]
             fw = fw + _tangential(bm, bc, vt, jnp.broadcast_to(nrm[None], vt.shape), fn, kn, contact, mstar, dt)
+        f = f + fw.sum(1)
+        torque = torque + cross_r(cp, fw).sum(1)
+    if bm.segments:  # as the planes, with a normal per particle and segment (S, W, 2)
+        delta, nrm, _ = dw.segment_geometry(bm.segments, pos_s, jnp.broadcast_to(bc.radius, owner.shape).astype(dtype))
+        vn = (vel_s[:, None, :] * nrm).sum(-1)
+        contact = delta > 0.0
+        mstar = jnp.broadcast_to(m_s[:, None], delta.shape)
+        fn, kn = _normal_law(bm, bc, delta, -vn, bc.radius, mstar)
+        fw = fn[..., None] * nrm
+        cp = r_s[:, None, :] - bc.radius * nrm
+        if bm.friction:
+            vt = vel_s[:, None, :] - vn[..., None] * nrm
+            fw = fw + _tangential(bm, bc, vt, nrm, fn, kn, contact, mstar, dt)
         f = f + fw.sum(1)
         torque = torque + cross_r(cp, fw).sum(1)
     if bm.body_contact and B > 1:
