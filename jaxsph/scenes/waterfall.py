@@ -103,6 +103,8 @@ class WaterfallConfig(SPHSettings):
     debris_size: float = setting(0.03, "m", 0.0, None, "debris: rock diameter (disc) or side (box, whole "
                                  "particles); at most inflow_depth")
     debris_density: float = setting(2000.0, "kg/m^3", 0.0, None, "debris: rock density")
+    debris_spacing: float = setting(0.0, "m", 0.0, None, "debris: distance between the rocks' centres along the "
+                                    "channel (0: twice debris_size; at least debris_size + dp)", lo_open=False)
     debris_restitution: float = setting(0.3, "-", 0.0, 1.0, "debris: restitution coefficient of the contacts")
     debris_friction: float = setting(0.0, "-", 0.0, None, "debris: friction coefficient mu (0: no friction "
                                      "traced)", lo_open=False)

@@ -3,9 +3,9 @@ by the inflow over the ledge into the pool.
 
 Placement (t = 0): the rocks (discs of diameter ``debris_size``, or boxes of that side) sit in the inflow channel
 on the ledge, their bottom on the shelf's surface (y = H), the first one dp upstream of the edge and the next
-ones one pitch = 2 ``debris_size`` further upstream each, all moving with the stream at ``inflow_velocity``.  A
-rock must fit under the stream's surface (``debris_size`` <= ``inflow_depth``) and the row must leave one dp
-before the inflow buffer; the fluid cells within dp/2 of a rock start parked in the reserve lot instead
+ones one pitch (``debris_spacing``, default 2 ``debris_size``) further upstream each, all moving with the stream
+at ``inflow_velocity``.  A rock must fit under the stream's surface (``debris_size`` <= ``inflow_depth``) and the
+row must leave one dp before the inflow buffer; the fluid cells within dp/2 of a rock start parked in the reserve lot instead
 (``Layout.covered``), so the particle count does not change with N.
 
 Contacts with the walls (``jaxsph.dem.walls.Segment``, at the fluid's wall surfaces, physical coordinates): the
@@ -46,7 +46,10 @@ def rocks(cfg, lay, H: float):
                           f"{cfg.inflow_depth:g} m); allowed: <= {cfg.inflow_depth:g} m")
     if s < 2 * dp - 1e-9 * dp:
         raise ConfigError(f"debris_size: {s:g} m is under two particle spacings (dp = {dp:g} m)")
-    pitch = 2.0 * s
+    pitch = cfg.debris_spacing or 2.0 * s
+    if pitch < s + dp - 1e-9 * dp:
+        raise ConfigError(f"debris_spacing: {pitch:g} m lets the rocks touch; allowed: >= debris_size + dp = "
+                          f"{s + dp:g} m (or 0)")
     x0 = lay.n_buf * dp  # the channel's upstream end
     room = lay.x_edge - x0 - 2 * dp
     if (n - 1) * pitch + s > room + 1e-9 * dp:
