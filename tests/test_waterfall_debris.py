@@ -42,8 +42,10 @@ def test_rocks_go_over_the_ledge_mass_conserved():
     s0 = wf.initial_state(cfg.height)
     assert lay.n_body > 0 and s0.bodies.shape == (2, bd.N_COLS) and lay.i_shelf == lay.n_fluid + lay.n_body
     assert float(wf.height_of(s0)) == pytest.approx(cfg.height, abs=1e-6)
+    traced = TRACE_COUNTS.get("bodies", 0)
     res = simulate(Setup(wf.model, wf.params(), s0, wf.consts, wf.n_steps, {}), observe=wf.observer(),
                    progress=False)
+    assert TRACE_COUNTS["bodies"] > traced  # the rocks' coupling is in the step
     assert int(res.health.flags) == 0
     end = np.asarray(res.observables["body_pos"][-1])
     print("rock centres at 0.18 s (m):", end.round(4).tolist())
@@ -67,8 +69,8 @@ def test_rocks_go_over_the_ledge_mass_conserved():
 
 def test_debris_zero_traces_no_coupling_and_frames_carry_rocks():
     """debris=0: no body in the state or consts, the step never traces the coupling (trace counter; no cos/sin
-    in its jaxpr); debris=1 traces it; the waterfall's frames carry body_id / body_vel / body_force on the rock's
-    rows and the snapshot draws them."""
+    in its jaxpr; the run test sees debris=2 trace it); the waterfall's frames carry body_id / body_vel /
+    body_force on the rock's rows and the snapshot draws them."""
     before = TRACE_COUNTS.get("bodies", 0)
     plain = Waterfall(WaterfallConfig(t_end=0.01, **SMALL))
     assert plain.physics.bodies is None and plain.consts.bodies is None and plain.layout.n_body == 0
@@ -80,8 +82,6 @@ def test_debris_zero_traces_no_coupling_and_frames_carry_rocks():
     assert wf.layout.n_fluid == plain.layout.n_fluid and wf.layout.covered.sum() > 0  # covered cells parked
     s0 = wf.initial_state(0.2)
     assert np.all(np.asarray(s0.status[:wf.layout.n_fluid])[wf.layout.covered] == 0)
-    _step_jaxpr(wf)
-    assert TRACE_COUNTS["bodies"] == before + 1
     f = _frame_fields(wf)(s0, wf.params(), wf.consts)
     rows = slice(wf.layout.n_fluid, wf.layout.n_fluid + wf.layout.n_body)
     assert np.all(f["body_id"][rows] == 0) and np.all(f["body_id"][:wf.layout.n_fluid] == -1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import resource
 import time
 
@@ -16,7 +17,7 @@ from jaxsph.config import override
 from jaxsph.gradients import value_and_grad
 from jaxsph.params import SPHParams
 from jaxsph.run import rollout, simulate
-from jaxsph.scenes import dam_break, geometry, spheric2
+from jaxsph.scenes import dam_break, dam_break_debris, geometry, spheric2
 from jaxsph.sph.physics import Physics
 from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
@@ -225,12 +226,62 @@ def bench_batched(n_target=10_000, batches=(1, 4, 16), steps=100):
     return rows
 
 
+def without_bodies(setup):
+    """(model, state0, consts) of a body scene (``scenes.tank_bodies``) with the body particles and the coupling
+    removed: the same fluid and walls."""
+    n_f, n_b = setup.meta["n_fluid"], setup.meta["n_body_particles"]
+    keep = np.r_[0:n_f, n_f + n_b:setup.state0.pos.shape[0]]
+    st = setup.state0
+    state = State(st.pos[keep], st.vel[keep], None if st.rho is None else st.rho[keep])
+    consts = Consts(setup.consts.is_fluid[keep])
+    ph = dataclasses.replace(setup.model.physics, bodies=None)
+    return make_model(ph, setup.model.spec, n_fluid=n_f), state, consts
+
+
+def _timed_rollout(model, p, state, consts, steps):
+    """A compiled ``steps``-step rollout and a function timing one call of it (s; checks no overflow, no flag)."""
+    fn = nb.make(model.spec)
+    nbrs = nb.grow(fn, state.pos, model.spec, nb.allocate(fn, state.pos, model.spec), factor=1.5)
+    f = jax.jit(lambda s, n: rollout(model, p, s, consts, n, steps)).lower(state, nbrs).compile()
+    jax.block_until_ready(f(state, nbrs))
+
+    def once():
+        t0 = time.perf_counter()
+        out = f(state, nbrs)
+        jax.block_until_ready(out)
+        assert not bool(out[3].did_buffer_overflow) and int(out[2].step) < 0
+        return time.perf_counter() - t0
+    return once
+
+
+def bench_coupled(dp=0.01, steps=500, repeats=5, n_blocks=2):
+    """Cost of the rigid-body coupling: ``dam_break_debris`` (``n_blocks`` blocks; at dp 1 cm two blocks are 3.5 %
+    of the particles) against the same scene with the blocks removed, the same steps, timed interleaved
+    (A, B, A, B, ...) after compilation.  cost_ratio = fastest time with bodies / fastest without."""
+    setup = dam_break_debris.build(dam_break_debris.DamBreakDebrisConfig(dp=dp, n_blocks=n_blocks))
+    m0, s0, c0 = without_bodies(setup)
+    with_b = _timed_rollout(setup.model, setup.params, setup.state0, setup.consts, steps)
+    plain = _timed_rollout(m0, setup.params, s0, c0, steps)
+    tw, tp = [], []
+    for _ in range(repeats):
+        tw.append(with_b())
+        tp.append(plain())
+    n_w, n_p = int(setup.state0.pos.shape[0]), int(s0.pos.shape[0])
+    return dict(scene="dam_break_debris", dp=dp, n_blocks=n_blocks, steps=steps, repeats=repeats, n_particles=n_w,
+                n_particles_without_bodies=n_p, body_particle_fraction=setup.meta["n_body_particles"] / n_w,
+                seconds_with=tw, seconds_without=tp, particle_steps_per_s=n_w * steps / min(tw),
+                without_bodies_particle_steps_per_s=n_p * steps / min(tp), cost_ratio=min(tw) / min(tp),
+                cost_ratio_median=float(np.median(tw) / np.median(tp)),
+                cost_ratio_per_particle=(min(tw) / n_w) / (min(tp) / n_p))
+
+
 def bench(overrides=None, quick=False):
     """The benchmark suite: SPH 2-D dam break at ~2.5/10/40/160 k particles, DEM 2-D at the same sizes, vmap
     batches and batched-driver batches of 1/4/16 sound speeds at 10 k, the gradient of a 500-step run over its
     forward time (reverse mode with per-step checkpointing and forward mode), 3-D SPH (the SPHERIC Test 2
     collapse at dp = 0.045 and 0.03 m, about 27 k and 67 k particles, and a periodic cube at ~30 k) and 3-D DEM at
-    10 k without and with friction.  ``quick``: 10 k only, shorter runs."""
+    10 k without and with friction, and the rigid-body coupling's cost (``coupled``: the dam break with debris
+    against the same scene without its blocks).  ``quick``: 10 k only, shorter runs."""
     t0 = time.perf_counter()
     out = {"device": str(jax.devices()[0]), "sph_2d": []}
     sizes = (10_000,) if quick else (2_500, 10_000, 40_000, 160_000)
@@ -248,6 +299,7 @@ def bench(overrides=None, quick=False):
     out["grad_over_forward"] = best["grad_over_forward"]
     out["grad_best"] = best["gradient"]
     out["dem_2d"] = [bench_dem(n, friction=False, dim=2) for n in sizes] + [bench_dem(10_000, friction=True, dim=2)]
+    out["coupled"] = bench_coupled(steps=200 if quick else 500, repeats=3 if quick else 7)
     if not quick:
         out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3), bench_dem(10_000, friction=True, dim=3)]
         out["sph_3d"] = [bench_spheric2(0.045), bench_spheric2(0.03, steps=20)]
