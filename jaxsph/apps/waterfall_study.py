@@ -209,9 +209,11 @@ def run_waterfall(overrides: Optional[dict] = None, out_dir: Optional[Path] = No
     for k in ("E_zone", "E_zone_smooth", "E_total", "E_kin", "n_zone") + (("E_in", "E_out", "n_flowing") if inflow else ()):
         summary["series"]["t"], summary["series"][k] = _sub(t, o[k])
     summary["series"]["budget_residual"] = _sub(t, budget["residual"][1:])[1]
-    if cfg.debris:
+    if cfg.debris:  # the energy diagnostics are off: no work terms, so no budget
+        summary.update({k: None for k in ("E_dissipated_end", "budget_residual", "budget_residual_end",
+                                          "budget_residual_rel_E0", "budget_residual_rel_dissipated")})
         summary.update(debris=_debris_summary(wf, o, t), budget_note="debris: the energy diagnostics are off (they "
-                       "do not cover rigid bodies); the budget holds no work terms")
+                       "do not cover rigid bodies); no energy budget")
     if inflow:
         steady = t >= STEADY_FROM_S
         summary.update(steady_from_s=STEADY_FROM_S, E_mean_steady=float(o["E_zone"][steady].mean()) if steady.any() else None,
