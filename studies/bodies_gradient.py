@@ -88,7 +88,7 @@ def restitution_setup(dp=0.02, t_end=0.5, e=0.3):
     return dbd.build(cfg)
 
 
-def restitution_series_fn(setup, nbrs, n_steps=None):
+def restitution_series_fn(setup, nbrs, n_steps=None, remat="none"):
     """f(e) -> (run-out (n_steps, B) m of every block after every step, (first flagged step, overflow))."""
     n_steps = setup.n_steps if n_steps is None else n_steps
     x0 = jnp.asarray([b["centre"][0] for b in setup.meta["bodies"]], setup.state0.pos.dtype)
@@ -99,7 +99,8 @@ def restitution_series_fn(setup, nbrs, n_steps=None):
     def f(e):
         bc = setup.consts.bodies
         cs = setup.consts._replace(bodies=bc._replace(restitution=jnp.asarray(e, bc.restitution.dtype)))
-        _, obs, health, nb_out = rollout(setup.model, setup.params, setup.state0, cs, nbrs, n_steps, observe)
+        _, obs, health, nb_out = rollout(setup.model, setup.params, setup.state0, cs, nbrs, n_steps, observe,
+                                         remat=remat)
         return obs, (health.step, nb_out.did_buffer_overflow)
     return f
 
@@ -157,7 +158,7 @@ def compute_restitution(dp=0.02, t_end=0.5, e=0.3, eps=1e-4, n_horizons=10, coar
                forward_wall_s_with_compile=t_fwd, jvp_wall_s_with_compile=t_jvp, dtype="float64")
     if horizon is not None:
         kh = horizon["step"]
-        g = restitution_series_fn(setup, nbrs, kh)
+        g = restitution_series_fn(setup, nbrs, kh, remat="step")  # reverse mode: one stored carry per step
         t0 = time.perf_counter()
         val, grad = jax.jit(jax.value_and_grad(lambda x: g(x)[0][-1, block]))(jnp.asarray(e))
         out.update(grad_at_horizon=float(grad), grad_vs_fd=abs(float(grad) - horizon["fd_eps"])
