@@ -82,6 +82,8 @@ def test_debris_zero_traces_no_coupling_and_frames_carry_rocks():
     assert wf.layout.n_fluid == plain.layout.n_fluid and wf.layout.covered.sum() > 0  # covered cells parked
     s0 = wf.initial_state(0.2)
     assert np.all(np.asarray(s0.status[:wf.layout.n_fluid])[wf.layout.covered] == 0)
+    with pytest.raises(ConfigError, match="height sweeps"):  # the wall segments hold one H
+        wf.initial_state(0.19)
     f = _frame_fields(wf)(s0, wf.params(), wf.consts)
     rows = slice(wf.layout.n_fluid, wf.layout.n_fluid + wf.layout.n_body)
     assert np.all(f["body_id"][rows] == 0) and np.all(f["body_id"][:wf.layout.n_fluid] == -1)

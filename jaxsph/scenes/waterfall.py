@@ -512,8 +512,11 @@ class Waterfall:
     def initial_state(self, H) -> State:
         """State at t = 0 as a jnp function of (a possibly traced) H; positions in box coordinates.  Inflow feed:
         the buffer and the stream on the ledge move at the inflow speed, the reserve sits parked in its lot."""
-        H = jnp.asarray(H, self.dtype)
         lay, cfg = self.layout, self.cfg
+        if lay.n_body and (isinstance(H, jax.core.Tracer) or abs(float(H) - cfg.height) > 1e-9):
+            raise ConfigError("debris: the rocks' wall segments are built at the configured height; height sweeps "
+                              "and height gradients need debris=0")
+        H = jnp.asarray(H, self.dtype)
         fluid, depth, vel = lay.fluid_physical(H, cfg.inflow_velocity, cfg.inflow_depth)
         walls, _ = lay.walls_physical(H)
         parts, vparts, body0 = [fluid], [vel], None
