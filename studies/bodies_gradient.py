@@ -152,7 +152,8 @@ def compute_restitution(dp=0.02, t_end=0.5, e=0.3, eps=1e-4, n_horizons=10, coar
     touch = np.flatnonzero(np.asarray(gap) < 1e-3 * dp)
     out = dict(parameter="restitution", dp=dp, t_end=t_end, dt=dt, n_steps=n,
                n_particles=int(setup.state0.pos.shape[0]), block_size=s, block_gap=dp, block_density=1200.0,
-               friction=0.4, restitution=e, fd_eps=eps, fd_tenth_eps=0.1 * eps, fd_coarse_eps=coarse_eps, observed="run-out of the second (downstream) block, m",
+               friction=0.4, restitution=e, fd_eps=eps, fd_tenth_eps=0.1 * eps, fd_coarse_eps=coarse_eps,
+               observed="run-out of the second (downstream) block, m",
                first_block_contact_t=float((touch[0] + 1) * dt) if touch.size else None,
                rows=rows, n_good=len(good), horizon=horizon,
                forward_wall_s_with_compile=t_fwd, jvp_wall_s_with_compile=t_jvp, dtype="float64")
