@@ -13,6 +13,7 @@ dem_bounce, calibrate eos).
 from __future__ import annotations
 
 import argparse
+import datetime
 import importlib
 from importlib.metadata import PackageNotFoundError, version
 import json
@@ -32,6 +33,7 @@ from jaxsph.apps import validate as v
 from jaxsph.apps.bench import bench
 from jaxsph.apps.calibrate import CalibrationConfig, calibrate
 from jaxsph.apps.dem_validate import sweep_dem_bounce, validate_dem_impact
+from jaxsph.apps.energy_budget import _git_commit as git_commit
 from jaxsph.apps.energy_budget import energy_budget_study
 from jaxsph.apps.waterfall_study import (SENSITIVITIES, SPINUP_S, TRANSIENT_S, WINDOW_S, run_waterfall,
                                          sweep_waterfall)
@@ -241,15 +243,26 @@ def cmd_validate(args):
     if args.case == "all":
         if ov:
             raise ConfigError("--set: not accepted with 'validate all' (set the fields of one case instead)")
+        skipped = [] if args.include_slow else [n for n in v.SLOW_CASES if n in cases]
         results = []
+        t0 = time.perf_counter()
         for name, fn in cases.items():
+            if name in skipped:
+                continue
             _log(f"validate {name} ...")
             results.append(fn(progress=False))
-        return {"cases": results, "passed": all(r["passed"] for r in results)}
+        command = "jaxsph validate all" + (" --include-slow" if args.include_slow else "") + (" --json" if args.json else "")
+        return {"cases": results, "passed": all(r["passed"] for r in results),
+                "failed": [r["case"] for r in results if not r["passed"]], "skipped": skipped,
+                "wall_time_s": round(time.perf_counter() - t0, 1), "command": command,
+                "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                "git_commit": git_commit(), "cpu_model": convergence.cpu_model()}
+    if args.include_slow:
+        raise ConfigError("--include-slow: only with 'validate all'")
     if args.case not in cases:
         raise ConfigError(f"case: unknown '{args.case}', allowed: {', '.join(cases)}, all")
     if args.case in v.CASES:
-        _x64_for(resolve_config(args.case, ov)[1])
+        _x64_for(resolve_config(v.CASE_SCENES.get(args.case, args.case), ov)[1])
     return cases[args.case](ov, progress=not (args.json or args.quiet))
 
 
@@ -367,8 +380,12 @@ def build_parser():
     s.add_argument("--transient", type=float, default=TRANSIENT_S,
                    help="windowed: the plain tangent is used from t = 0 up to this time (s)")
     s.set_defaults(fn=cmd_sweep)
-    v = common(sub.add_parser("validate", help="validation cases against analytic and measured references"))
-    v.add_argument("case")
+    v = common(sub.add_parser("validate", help="validation cases against analytic and measured references",
+                              description="CASE: one case's name or 'all'. 'all' runs every case except the slow "
+                                          "ones (spheric2, 16-35 min on 2 cores), which --include-slow adds."))
+    v.add_argument("case", metavar="CASE")
+    v.add_argument("--include-slow", action="store_true",
+                   help="with 'all': also run the slow cases (spheric2); 'validate spheric2' runs it alone")
     v.set_defaults(fn=cmd_validate)
     c = common(sub.add_parser("calibrate", help="gradient-based calibration with optax"))
     c.add_argument("what")

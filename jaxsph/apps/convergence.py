@@ -44,28 +44,19 @@ import platform
 import time
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 
-from jaxsph.apps.validate import front_errors, reference_csv, relative_rms, validate_hydrostatic, validate_poiseuille
-from jaxsph.config import ConfigError, override
+from jaxsph.apps.measured import (ARRIVAL_P, BAND, BUCHNER_H, FILTER_T, LOBOVSKY_H, MM_A, PEAK_WINDOW_T,  # noqa: F401
+                                  PRESSURE_SETUPS, PRESSURE_T_END, arrival, back_wall_height, dam_break_rows,
+                                  first_peak, moving_average, pressure_row, reference_csv, relative_rms)
+from jaxsph.apps.validate import validate_hydrostatic, validate_poiseuille
+from jaxsph.config import ConfigError
 from jaxsph.flags import SimulationError
 from jaxsph.io.atomic import write_json
 from jaxsph.io.plots import plot_xy
-from jaxsph.observables import PROBES, pressure_probe
-from jaxsph.run import simulate
-from jaxsph.scenes import dam_break
 
 CASE_NAMES = ("hydrostatic", "poiseuille", "dam_break_front", "dam_break_height", "buchner_pressure",
               "lobovsky_pressure")
-
-MM_A = 0.05715  # Martin & Moyce's column width a (2.25 in)
-BUCHNER_H = 0.6  # Buchner's column height (m), column 2H wide, tank 5.366 H
-LOBOVSKY_H = 0.3  # Lobovsky's column height (m), column 0.6 m wide, tank 1.61 m
-PRESSURE_T_END = 7.0  # end of the pressure records compared (T = t sqrt(g/H))
-FILTER_T = 0.1  # width of the centred moving average applied to the simulated pressure (in T)
-ARRIVAL_P = 0.25  # the impact has arrived when P = p / (rho0 g H) first exceeds this
-PEAK_WINDOW_T = 0.5  # the first impact peak: the maximum within this long after arrival (in T)
 
 # spacings of each case (each half the previous); the quick set fits the default suite's budget
 SPACINGS = {
@@ -103,14 +94,6 @@ def failed_row(dp, err):
     return dict(dp=float(dp), error=float("nan"), wall_time_s=0.0, n_particles=0, n_steps=0, failed=str(err))
 
 
-def _row(dp, error, res, setup, **extra):
-    row = dict(dp=float(dp), error=float(error), wall_time_s=round(float(res.wall_time_s), 3),
-               n_particles=int(setup.state0.pos.shape[0]), n_steps=int(res.n_steps),
-               compile_time_s=round(float(res.compile_time_s), 3))
-    row.update(extra)
-    return row
-
-
 # ------------------------------------------------------------------------------------------- static cases
 def hydrostatic_row(dp, overrides=None):
     r = validate_hydrostatic(dict(overrides or {}, dp=repr(dp)))
@@ -124,113 +107,6 @@ def poiseuille_row(dp, overrides=None):
     r = validate_poiseuille(dict(overrides or {}, dp=repr(dp), t_end="0.5"))
     return dict(dp=float(dp), error=r["error"], wall_time_s=r["wall_time_s"], n_particles=r["n_particles"],
                 n_steps=r["n_steps"])
-
-
-# ------------------------------------------------------------------------------------------- dam break
-BAND = 2.0  # the back-wall band's width in spacings
-
-
-def back_wall_height(setup):
-    """Observable: height (m) of the water at the back wall, from the fluid particles in a band ``BAND`` dp wide
-    along it: count x dp^2 / (BAND dp), the height of that much water at the rest spacing.  A count, not the
-    highest particle: a droplet thrown up the wall adds dp / BAND, not its height."""
-    x0 = float(setup.meta["origin"][0])
-    dp = setup.model.physics.dp
-
-    def height(state, consts):
-        near = consts.is_fluid & (state.pos[:, 0] - x0 < BAND * dp)
-        return jnp.sum(near).astype(state.pos.dtype) * (dp / BAND)
-    return height
-
-
-def dam_break_rows(dp, overrides=None, shift_max=0.2):
-    """One Martin & Moyce run (n^2 = 2, a = 2.25 in, tank 15 a, to tau = 7.4): the front row and the height row."""
-    base = override(dam_break.DamBreakConfig(), dict(overrides or {}))
-    t_end = 7.45 * math.sqrt(base.width / base.g)
-    cfg = override(base, dict(dp=repr(dp), tank_length="15", t_end=repr(t_end)))
-    g = cfg.g
-    s = dam_break.build(cfg)
-    front = dam_break.front_observer(s)
-    height = back_wall_height(s)
-    res = simulate(s, observe=lambda st, p, c: dict(front(st, p, c), height=height(st, c)), progress=False)
-    a, n2 = s.meta["a"], cfg.height_ratio
-    T = res.times * math.sqrt(2 * g / a)
-    Z = np.asarray(res.observables["front"]) / a
-    e0, e_shift, shift = front_errors(T, Z, shift_max, n_shifts=41)
-    tau = res.times * math.sqrt(g / a)
-    Hh = np.asarray(res.observables["height"]) / (n2 * a)
-    ref6 = reference_csv("martin_moyce_1952_table6_n2_2_height.csv")
-    e_h = relative_rms(tau, Hh, ref6["tau"], ref6["H"])
-    k = max(1, len(T) // 400)
-    series = dict(T=T[::k], Z=Z[::k], tau=tau[::k], H=Hh[::k])
-    front_row = _row(dp, e0, res, s, error_shifted=e_shift, time_shift_T=shift)
-    height_row = _row(dp, e_h, res, s)
-    return front_row, height_row, series
-
-
-# ------------------------------------------------------------------------------------------- wall pressure
-PRESSURE_SETUPS = {
-    # column width, column height, tank length (m), probe height above the floor (m), reference file
-    "buchner_pressure": (2 * BUCHNER_H, BUCHNER_H, 5.366 * BUCHNER_H, 0.2 * BUCHNER_H,
-                         "buchner_2002_2d_dambreak_pressure.csv"),
-    "lobovsky_pressure": (0.6, LOBOVSKY_H, 1.61, 0.003, "lobovsky_2014_p1_z3mm.csv"),
-}
-
-
-def moving_average(t, y, width):
-    """Centred moving average of ``y`` (sampled every dt of ``t``) over ``width`` (same units as t)."""
-    n = max(1, int(round(width / (t[1] - t[0]))))
-    k = np.ones(n) / n
-    num = np.convolve(y, k, mode="same")
-    den = np.convolve(np.ones_like(y), k, mode="same")
-    return num / den
-
-
-def arrival(t, p, level=ARRIVAL_P):
-    above = np.nonzero(p > level)[0]
-    return float(t[above[0]]) if len(above) else float("nan")
-
-
-def first_peak(t, p, t_arrival, window=PEAK_WINDOW_T):
-    sel = (t >= t_arrival) & (t <= t_arrival + window)
-    return float(np.max(p[sel])) if np.any(sel) else float("nan")
-
-
-def pressure_row(name, dp, overrides=None):
-    width, H, L, z_probe, ref_file = PRESSURE_SETUPS[name]
-    g = override(dam_break.DamBreakConfig(), dict(overrides or {})).g
-    t_end = (PRESSURE_T_END + 0.05) * math.sqrt(H / g)
-    cfg = override(dam_break.DamBreakConfig(), dict(overrides or {}, width=repr(width), height_ratio=repr(H / width),
-                                                    tank_length=repr(L / width), dp=repr(dp), t_end=repr(t_end),
-                                                    wall_height="3"))
-    s = dam_break.build(cfg)
-    point = [[s.meta["L"], z_probe]]
-    probes = {m: pressure_probe(s, point, m) for m in PROBES}  # the same run read by every probe method
-    res = simulate(s, observe=lambda st, p, c: {m: f(st, p)[0] for m, f in probes.items()}, progress=False)
-    scale = cfg.rho0 * g * s.meta["H"]
-    T = res.times * math.sqrt(g / s.meta["H"])
-    ref = reference_csv(ref_file)
-    order = np.argsort(ref["T"], kind="stable")
-    Tr, Pr = ref["T"][order], ref["P"][order]
-    m = Tr <= PRESSURE_T_END
-    Tr, Pr = Tr[m], Pr[m]
-    ta_ref = arrival(Tr, Pr)
-    pk_ref = first_peak(Tr, Pr, ta_ref)
-
-    def scores(P):
-        err = float(np.sqrt(np.mean((np.interp(Tr, T, P) - Pr) ** 2)) / np.max(Pr))
-        ta_sim = arrival(T, P)
-        pk_sim = first_peak(T, P, ta_sim)
-        return dict(error=err, peak=pk_sim, peak_error=(pk_sim - pk_ref) / pk_ref, arrival_T=ta_sim,
-                    arrival_error=(ta_sim - ta_ref) / ta_ref)
-    signals = {m: moving_average(T, np.asarray(res.observables[m], float) / scale, FILTER_T) for m in PROBES}
-    by_probe = {m: scores(P) for m, P in signals.items()}
-    main = dict(by_probe[cfg.pressure_probe])
-    P = signals[cfg.pressure_probe]
-    k = max(1, len(T) // 600)
-    row = _row(dp, main.pop("error"), res, s, **main, peak_measured=pk_ref, arrival_T_measured=ta_ref,
-               probe=cfg.pressure_probe, by_probe=by_probe)
-    return row, dict(T=T[::k], P=P[::k], T_ref=Tr, P_ref=Pr)
 
 
 # ------------------------------------------------------------------------------------------- the study

@@ -1,5 +1,6 @@
-"""Validation cases with stated tolerances: hydrostatic tank (2-D and 3-D), Martin & Moyce dam break, Poiseuille
-channel, SPHERIC Test 2 (3-D dam break on an obstacle against MARIN's measurements).
+"""Validation cases with stated tolerances: hydrostatic tank (2-D and 3-D), Martin & Moyce dam break (front and
+residual column height), Poiseuille channel, far-wall impact pressure against Buchner (2002) and Lobovsky et al.
+(2014), SPHERIC Test 2 (3-D dam break on an obstacle against MARIN's measurements).
 
 Each ``validate_*`` returns {"case", "metric", "error", "tolerance", "passed", "n_particles", "n_steps",
 "wall_time_s", "compile_time_s", ...details}.
@@ -8,34 +9,19 @@ Each ``validate_*`` returns {"case", "metric", "error", "tolerance", "passed", "
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import jax
 import numpy as np
 
 from jaxsph import eos
+from jaxsph.apps import measured as M
+from jaxsph.apps.measured import REFERENCE, front_errors, reference_csv, relative_rms  # noqa: F401
 from jaxsph.config import override
 from jaxsph.flags import Flag
 from jaxsph.observables import PROBES, pressure_probe
 from jaxsph.run import simulate
 from jaxsph.run.health import FATAL_DEFAULT
 from jaxsph.scenes import dam_break, hydrostatic, poiseuille, spheric2
-
-# the measured reference data ship with the package (copied from the project's shared/reference, README there)
-REFERENCE = Path(os.environ.get("JAXSPH_REFERENCE", Path(__file__).resolve().parents[1] / "data" / "reference"))
-
-
-def reference_csv(name):
-    """Columns of a reference CSV (first line a '#' comment, second the header)."""
-    path = REFERENCE / name
-    if not path.exists():
-        raise FileNotFoundError(f"reference data not found: {path} (set JAXSPH_REFERENCE to the folder)")
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-    names = [n.strip() for n in lines[0].split(",")]
-    rows = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
-    return {n: rows[:, k] for k, n in enumerate(names)}
-
 
 def _result(case, metric, error, tol, setup, res, **extra):
     out = dict(case=case, metric=metric, error=float(error), tolerance=float(tol), passed=bool(error < tol),
@@ -118,23 +104,6 @@ def validate_hydrostatic(overrides=None, progress=False):
     return out
 
 
-def relative_rms(sim_t, sim_y, ref_t, ref_y, shift=0.0, left=None):
-    """sqrt(mean(((y_sim(t_ref - shift) - y_ref) / y_ref)^2)), y_sim interpolated linearly in t."""
-    ys = np.interp(np.asarray(ref_t) - shift, sim_t, sim_y, left=left)
-    return float(np.sqrt(np.mean(((ys - ref_y) / ref_y) ** 2)))
-
-
-def front_errors(T, Z, shift_max=0.2, n_shifts=21):
-    """The front Z(T) against Martin & Moyce Table 2 (0 < T <= 3): (relative RMS without a shift, the smallest
-    over ``n_shifts`` shifts in [0, shift_max], that shift).  Before the simulated start Z = 1."""
-    ref = reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
-    sel = (ref["T"] <= 3.0) & (ref["T"] > 0)
-    Tr, Zr = ref["T"][sel], ref["Z"][sel]
-    rms0 = relative_rms(T, Z, Tr, Zr, left=1.0)
-    best = min((relative_rms(T, Z, Tr, Zr, float(x), left=1.0), float(x)) for x in np.linspace(0.0, shift_max, n_shifts))
-    return rms0, best[0], best[1]
-
-
 def validate_dam_break(overrides=None, progress=False, shift_max=0.2):
     cfg = override(dam_break.DamBreakConfig(), overrides or {})
     s = dam_break.build(cfg)
@@ -167,6 +136,79 @@ def validate_poiseuille(overrides=None, progress=False):
 
 
 CASES["poiseuille"] = validate_poiseuille
+
+# default spacings of the measured-reference cases: the dam break's own default (a/25), the pressure cases at
+# H/20 (the middle spacing of the quick convergence study); each takes about 10-20 s on 2 cores
+PRESSURE_DP = {"buchner_pressure": M.BUCHNER_H / 20, "lobovsky_pressure": M.LOBOVSKY_H / 20}
+# the scene each case builds (its settings are that scene's, ``--set`` as for ``jaxsph run``)
+CASE_SCENES = {"dam_break_height": "dam_break", "buchner_pressure": "dam_break", "lobovsky_pressure": "dam_break"}
+# cases ``validate all`` leaves out unless asked (``--include-slow``): SPHERIC Test 2 takes 16-35 min on 2 cores
+SLOW_CASES = ("spheric2",)
+
+
+def _failed(criteria):
+    return [k for k, ok in criteria.items() if not ok]
+
+
+def validate_dam_break_height(overrides=None, progress=False):
+    """Residual column height at the back wall H(tau) = h / (n^2 a) against Martin & Moyce (1952) Table 6
+    (n^2 = 2, tau = t sqrt(g/a) <= 7.4): relative RMS <= 5 % (issue 19).  The run and metric are the convergence
+    study's ``dam_break_height`` (``measured.dam_break_rows``: tank 15 a long, height counted in a band 2 dp wide
+    along the back wall), at the dam break's default dp = a/25 unless ``--set dp=...``."""
+    cfg = override(dam_break.DamBreakConfig(), overrides or {})
+    _, row, ser = M.dam_break_rows(cfg.dp, overrides, progress=progress)
+    criteria = dict(rms=bool(row["error"] <= M.HEIGHT_RMS_TOL))
+    return dict(case="dam_break_height", metric="relative RMS of the back-wall height H(tau) = h/(n^2 a) vs Martin "
+                "& Moyce 1952 Table 6 (n^2 = 2), tau = t sqrt(g/a) <= 7.4", error=row["error"],
+                tolerance=M.HEIGHT_RMS_TOL, passed=all(criteria.values()), criteria=criteria, failed=_failed(criteria),
+                n_particles=row["n_particles"], n_steps=row["n_steps"], wall_time_s=row["wall_time_s"],
+                compile_time_s=row["compile_time_s"], dp=row["dp"], reference=M.HEIGHT_REFERENCE,
+                probe=dict(kind="fluid count in a band along the back wall", band_width_dp=M.BAND,
+                           height="count x dp / band width"), tank_length_a=15.0,
+                series=dict(tau=np.asarray(ser["tau"]).tolist(), H=np.asarray(ser["H"]).tolist()))
+
+
+def _validate_pressure(name, reference, overrides, progress):
+    ov = dict(overrides or {})
+    dp = override(dam_break.DamBreakConfig(), dict(ov, dp=ov.get("dp", repr(PRESSURE_DP[name])))).dp
+    row, ser = M.pressure_row(name, dp, ov, progress=progress)
+    criteria = M.pressure_criteria(row)
+    width, H, L, z_probe, ref_file = M.PRESSURE_SETUPS[name]
+    return dict(case=name, metric=f"RMS(filtered P_sim - P_meas) / max P_meas, P = p/(rho0 g H) at the far wall "
+                f"{z_probe:g} m above the floor, T = t sqrt(g/H) <= {M.PRESSURE_T_END:g} ({reference})",
+                error=row["error"], tolerance=M.PRESSURE_RMS_TOL, passed=all(criteria.values()), criteria=criteria,
+                failed=_failed(criteria), n_particles=row["n_particles"], n_steps=row["n_steps"],
+                wall_time_s=row["wall_time_s"], compile_time_s=row["compile_time_s"], dp=row["dp"],
+                peak=row["peak"], peak_measured=row["peak_measured"], peak_error=row["peak_error"],
+                peak_tolerance=M.PEAK_TOL, arrival_T=row["arrival_T"], arrival_T_measured=row["arrival_T_measured"],
+                arrival_error=row["arrival_error"], arrival_tolerance=M.ARRIVAL_TOL,
+                filter=dict(kind="centred moving average", width_T=M.FILTER_T),
+                probe=dict(method=row["probe"], point_m=[L, z_probe], sampling="every step",
+                           methods="observables.pressure_probe (shepard: kernel-weighted over the fluid within the "
+                                   "kernel support of the wall point)"),
+                arrival_level_P=M.ARRIVAL_P, peak_window_T=M.PEAK_WINDOW_T, setup_m=dict(column_width=width,
+                column_height=H, tank_length=L), reference=ref_file, by_probe=row["by_probe"],
+                series=dict(T=np.asarray(ser["T"]).tolist(), P=np.asarray(ser["P"]).tolist()))
+
+
+def validate_buchner_pressure(overrides=None, progress=False):
+    """Far-wall impact pressure of a 2-D dam break (column 2H x H, H = 0.6 m, tank 5.366 H) at 0.2 H against
+    Buchner (2002): first peak within 15 %, its arrival within 3 %, RMS of (filtered simulation - measurement) up
+    to T = 7 at most 20 % of the measured peak (issue 19).  Run, probe, filter and metric are the convergence
+    study's ``buchner_pressure`` (``measured.pressure_row``); default dp = H/20 unless ``--set dp=...``."""
+    return _validate_pressure("buchner_pressure", "Buchner 2002", overrides, progress)
+
+
+def validate_lobovsky_pressure(overrides=None, progress=False):
+    """Far-wall impact pressure of a 2-D dam break (column 0.6 m x 0.3 m, tank 1.61 m) at sensor 1, 3 mm above the
+    floor, against Lobovsky et al. (2014), with the targets and the pipeline of ``validate_buchner_pressure``;
+    default dp = H/20 = 0.015 m unless ``--set dp=...``."""
+    return _validate_pressure("lobovsky_pressure", "Lobovsky et al. 2014", overrides, progress)
+
+
+CASES["dam_break_height"] = validate_dam_break_height
+CASES["buchner_pressure"] = validate_buchner_pressure
+CASES["lobovsky_pressure"] = validate_lobovsky_pressure
 
 # SPHERIC Test 2 tolerances (issue 23): gauge RMS over t <= 1.5 s, front arrival (first height above 0.01 m) at
 # H3/H2/H1, P1 impact arrival and first peak
