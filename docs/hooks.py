@@ -136,6 +136,11 @@ def validation(which: str) -> str:
                 err += f" (shift {c['time_shift_T']:g} in T; {_pct(c['error_without_shift'])} unshifted)"
             if "v_max" in c:
                 err += f"; max \\|v\\| {_g(c['v_max'])} m/s (tolerance {_g(c['v_max_tolerance'])})"
+            if "peak_error" in c:
+                err += (f"; first peak {_pct(c['peak_error'])} (tolerance {_pct(c['peak_tolerance'])}), arrival "
+                        f"{_pct(c['arrival_error'])} (tolerance {_pct(c['arrival_tolerance'])})")
+            if c.get("failed"):
+                err += "; failed: " + ", ".join(c["failed"])
             tol = _pct(c["tolerance"])
         rows.append([c["case"], _g(c["metric"]), err, tol, _g(c["passed"]), c["n_particles"], c["n_steps"],
                      f"{c['wall_time_s']:.2g}", f"{c['compile_time_s']:.2g}"])

@@ -1,5 +1,5 @@
 """``jaxsph validate`` on the measured-reference cases (dam_break_height, buchner_pressure, lobovsky_pressure): one
-run each at the quick study's coarsest spacing through ``jaxsph.cli.main`` (module fixture), the keys, that the
+coarse run each through ``jaxsph.cli.main`` (module fixture), the keys, that the
 metric is scored against the reference data (perturbed references move it as the formulas say), that ``passed``
 is the comparison with issue 19's targets, and which cases ``validate all`` runs."""
 
@@ -14,11 +14,12 @@ from jaxsph import cli
 from jaxsph.apps import measured as M
 from jaxsph.apps import validate as v
 
-TINY = {"dam_break_height": M.MM_A / 10, "buchner_pressure": M.BUCHNER_H / 10, "lobovsky_pressure": M.LOBOVSKY_H / 10}
+# a/8 and H/8 (a fifth coarser than the quick study's coarsest) at the largest allowed CFL number: the runs are
+# there to test the pipeline, not the engine's accuracy (``validate all`` and the convergence study do that)
+TINY = {"dam_break_height": M.MM_A / 8, "buchner_pressure": M.BUCHNER_H / 8, "lobovsky_pressure": M.LOBOVSKY_H / 8}
 COMMON = ("case", "metric", "error", "tolerance", "passed", "n_particles", "n_steps", "wall_time_s", "compile_time_s")
 PRESSURE_KEYS = ("criteria", "failed", "dp", "peak", "peak_measured", "peak_error", "peak_tolerance", "arrival_T",
-                 "arrival_T_measured", "arrival_error", "arrival_tolerance", "filter", "probe", "reference", "by_probe",
-                 "series")
+                 "arrival_T_measured", "arrival_error", "arrival_tolerance", "filter", "probe", "reference", "series")
 
 
 def _cli_json(*argv):
@@ -31,7 +32,7 @@ def _cli_json(*argv):
 
 @pytest.fixture(scope="module")
 def runs():
-    return {name: _cli_json("validate", name, "--json", "--set", f"dp={dp!r}") for name, dp in TINY.items()}
+    return {name: _cli_json("validate", name, "--json", "--set", f"dp={dp!r}", "--set", "cfl=0.4") for name, dp in TINY.items()}
 
 
 @pytest.mark.parametrize("name", list(TINY))
@@ -48,7 +49,6 @@ def test_keys_and_the_spacing_set(runs, name):
         assert (r["tolerance"], r["peak_tolerance"], r["arrival_tolerance"]) == (0.20, 0.15, 0.03)  # issue 19's targets
         assert r["filter"] == {"kind": "centred moving average", "width_T": 0.1}
         assert r["probe"]["method"] == "shepard" and r["probe"]["point_m"][1] == M.PRESSURE_SETUPS[name][3]
-        assert set(r["by_probe"]) >= {"shepard", "wall"}
 
 
 @pytest.mark.parametrize("name", list(TINY))

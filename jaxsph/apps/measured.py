@@ -193,10 +193,12 @@ def pressure_criteria(scores):
                 arrival=bool(abs(scores["arrival_error"]) <= ARRIVAL_TOL))
 
 
-def pressure_row(name, dp, overrides=None, progress=False):
-    """One run of pressure case ``name`` (``PRESSURE_SETUPS``) at spacing ``dp`` read at the far-wall probe by every
-    method of ``observables.pressure_probe``: the row (``pressure_scores`` of the scene's probe, ``by_probe`` for
-    all) and the series {T, P (filtered, about 600 samples), T_ref, P_ref}."""
+def pressure_row(name, dp, overrides=None, progress=False, methods=PROBES):
+    """One run of pressure case ``name`` (``PRESSURE_SETUPS``) at spacing ``dp`` read at the far-wall probe by each
+    of ``methods`` of ``observables.pressure_probe`` (the scene's ``pressure_probe`` always among them): the row
+    (``pressure_scores`` of the scene's probe, ``by_probe`` for each method read) and the series {T, P (filtered,
+    about 600 samples), T_ref, P_ref}.  Each method read adds to the compile time (all three: about 1.5 times that
+    of the scene's probe alone at H/8), not to the simulated state."""
     width, H, L, z_probe, ref_file = PRESSURE_SETUPS[name]
     g = override(dam_break.DamBreakConfig(), dict(overrides or {})).g
     t_end = (PRESSURE_T_END + 0.05) * math.sqrt(H / g)
@@ -205,12 +207,13 @@ def pressure_row(name, dp, overrides=None, progress=False):
                                                     wall_height="3"))
     s = dam_break.build(cfg)
     point = [[s.meta["L"], z_probe]]
-    probes = {m: pressure_probe(s, point, m) for m in PROBES}  # the same run read by every probe method
+    methods = tuple(dict.fromkeys((cfg.pressure_probe, *methods)))
+    probes = {m: pressure_probe(s, point, m) for m in methods}  # the same run read by each probe method
     res = simulate(s, observe=lambda st, p, c: {m: f(st, p)[0] for m, f in probes.items()}, progress=progress)
     scale = cfg.rho0 * g * s.meta["H"]
     T = res.times * math.sqrt(g / s.meta["H"])
     Tr, Pr = pressure_reference(name)
-    signals = {m: moving_average(T, np.asarray(res.observables[m], float) / scale, FILTER_T) for m in PROBES}
+    signals = {m: moving_average(T, np.asarray(res.observables[m], float) / scale, FILTER_T) for m in methods}
     by_probe = {m: pressure_scores(T, P, Tr, Pr) for m, P in signals.items()}
     main = dict(by_probe[cfg.pressure_probe])
     P = signals[cfg.pressure_probe]

@@ -171,7 +171,7 @@ def validate_dam_break_height(overrides=None, progress=False):
 def _validate_pressure(name, reference, overrides, progress):
     ov = dict(overrides or {})
     dp = override(dam_break.DamBreakConfig(), dict(ov, dp=ov.get("dp", repr(PRESSURE_DP[name])))).dp
-    row, ser = M.pressure_row(name, dp, ov, progress=progress)
+    row, ser = M.pressure_row(name, dp, ov, progress=progress, methods=())  # the scene's probe only
     criteria = M.pressure_criteria(row)
     width, H, L, z_probe, ref_file = M.PRESSURE_SETUPS[name]
     return dict(case=name, metric=f"RMS(filtered P_sim - P_meas) / max P_meas, P = p/(rho0 g H) at the far wall "
@@ -184,10 +184,11 @@ def _validate_pressure(name, reference, overrides, progress):
                 arrival_error=row["arrival_error"], arrival_tolerance=M.ARRIVAL_TOL,
                 filter=dict(kind="centred moving average", width_T=M.FILTER_T),
                 probe=dict(method=row["probe"], point_m=[L, z_probe], sampling="every step",
-                           methods="observables.pressure_probe (shepard: kernel-weighted over the fluid within the "
-                                   "kernel support of the wall point)"),
+                           methods="observables.pressure_probe (shepard: kernel-weighted average over the fluid "
+                                   "within the kernel support of the wall point; wall: Adami 2012 extrapolation; "
+                                   "linear: mDBC first order)"),
                 arrival_level_P=M.ARRIVAL_P, peak_window_T=M.PEAK_WINDOW_T, setup_m=dict(column_width=width,
-                column_height=H, tank_length=L), reference=ref_file, by_probe=row["by_probe"],
+                column_height=H, tank_length=L), reference=ref_file,
                 series=dict(T=np.asarray(ser["T"]).tolist(), P=np.asarray(ser["P"]).tolist()))
 
 
@@ -195,7 +196,9 @@ def validate_buchner_pressure(overrides=None, progress=False):
     """Far-wall impact pressure of a 2-D dam break (column 2H x H, H = 0.6 m, tank 5.366 H) at 0.2 H against
     Buchner (2002): first peak within 15 %, its arrival within 3 %, RMS of (filtered simulation - measurement) up
     to T = 7 at most 20 % of the measured peak (issue 19).  Run, probe, filter and metric are the convergence
-    study's ``buchner_pressure`` (``measured.pressure_row``); default dp = H/20 unless ``--set dp=...``."""
+    study's ``buchner_pressure`` (``measured.pressure_row``), read by the scene's probe alone (``--set
+    pressure_probe=wall`` or ``linear`` for the others; the study reads all three); default dp = H/20 unless
+    ``--set dp=...``."""
     return _validate_pressure("buchner_pressure", "Buchner 2002", overrides, progress)
 
 
