@@ -30,14 +30,26 @@ def _cli_json(*argv):
     return json.loads(buf.getvalue())
 
 
+# one run per case, made when a test first asks for it; the Lobovsky run is marked slow (the three runs together
+# take about 35 CPU-s, over the default suite's budget; Lobovsky shares every line of code with Buchner but the
+# setup, and its reference is scored below without a run)
+RUN_CASES = ["dam_break_height", "buchner_pressure", pytest.param("lobovsky_pressure", marks=pytest.mark.slow)]
+
+
 @pytest.fixture(scope="module")
 def runs():
-    return {name: _cli_json("validate", name, "--json", "--set", f"dp={dp!r}", "--set", "cfl=0.4") for name, dp in TINY.items()}
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = _cli_json("validate", name, "--json", "--set", f"dp={TINY[name]!r}", "--set", "cfl=0.4")
+        return cache[name]
+    return get
 
 
-@pytest.mark.parametrize("name", list(TINY))
+@pytest.mark.parametrize("name", RUN_CASES)
 def test_keys_and_the_spacing_set(runs, name):
-    r = runs[name]
+    r = runs(name)
     assert r["case"] == name and all(k in r for k in COMMON), sorted(r)
     assert r["dp"] == pytest.approx(TINY[name]) and r["n_particles"] > 100 and r["n_steps"] > 100
     assert np.isfinite(r["error"]) and r["error"] > 0
@@ -51,9 +63,9 @@ def test_keys_and_the_spacing_set(runs, name):
         assert r["probe"]["method"] == "shepard" and r["probe"]["point_m"][1] == M.PRESSURE_SETUPS[name][3]
 
 
-@pytest.mark.parametrize("name", list(TINY))
+@pytest.mark.parametrize("name", RUN_CASES)
 def test_passed_is_the_comparison_with_the_targets(runs, name):
-    r = runs[name]
+    r = runs(name)
     if name == "dam_break_height":
         want = {"rms": r["error"] <= 0.05}
     else:
@@ -66,11 +78,9 @@ def test_passed_is_the_comparison_with_the_targets(runs, name):
 
 
 @pytest.mark.parametrize("name", ["buchner_pressure", "lobovsky_pressure"])
-def test_pressure_metric_is_scored_against_the_measured_record(runs, name):
+def test_pressure_metric_is_scored_against_the_measured_record(name):
     Tr, Pr = M.pressure_reference(name)
     assert Tr.max() <= M.PRESSURE_T_END and np.all(np.diff(Tr) >= 0)
-    r = runs[name]
-    assert r["peak_measured"] == pytest.approx(M.first_peak(Tr, Pr, M.arrival(Tr, Pr)))
     # a record with one sample per time (Lobovsky's digitised rise repeats T = 2.435) scored against itself
     _, first = np.unique(Tr, return_index=True)
     Tr, Pr = Tr[first], Pr[first]
@@ -83,7 +93,14 @@ def test_pressure_metric_is_scored_against_the_measured_record(runs, name):
     assert not M.pressure_criteria(scaled)["peak"]
     late = M.pressure_scores(1.05 * Tr, Pr, Tr, Pr)  # the same record 5 % later
     assert late["arrival_error"] == pytest.approx(0.05) and not M.pressure_criteria(late)["arrival"]
+
+
+@pytest.mark.parametrize("name", RUN_CASES[1:])
+def test_reported_pressure_scores_come_from_the_run_and_the_record(runs, name):
     Tr, Pr = M.pressure_reference(name)
+    r = runs(name)
+    assert r["peak_measured"] == pytest.approx(M.first_peak(Tr, Pr, M.arrival(Tr, Pr)))
+    assert r["arrival_T_measured"] == pytest.approx(M.arrival(Tr, Pr))
     s = r["series"]  # the filtered simulated signal, subsampled: scored again it gives the reported RMS
     again = M.pressure_scores(np.asarray(s["T"]), np.asarray(s["P"]), Tr, Pr)
     assert again["error"] == pytest.approx(r["error"], rel=0.03)
@@ -93,7 +110,7 @@ def test_height_metric_is_scored_against_table_6(runs):
     ref = M.reference_csv(M.HEIGHT_REFERENCE)
     assert M.height_error(ref["tau"], ref["H"]) == 0.0
     assert M.height_error(ref["tau"], 1.1 * ref["H"]) == pytest.approx(0.1)
-    r = runs["dam_break_height"]
+    r = runs("dam_break_height")
     again = M.height_error(np.asarray(r["series"]["tau"]), np.asarray(r["series"]["H"]))
     assert again == pytest.approx(r["error"], rel=0.03)
 
