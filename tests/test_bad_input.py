@@ -32,6 +32,7 @@ def run_cli(capsys, *args):
     (["run", "dem_pile", "--set", "n_particles=1000000000000"], "n_particles"),
     (["run", "waterfall", "--set", "dim=3"], "dim"),               # a 2-D-only scene names itself and the dimension
     (["sweep", "waterfall", "--set", "dim=3"], "waterfall"),
+    (["study", "convergence", "--quick", "--set", "dim=3"], "poiseuille"),  # refused before the first case runs
     (["run", "dam_break", "--set", "dp=nan"], "dp"),
     (["run", "dam_break", "--set", "dp=inf"], "dp"),
     (["sweep", "waterfall", "--heights="], "--heights"),           # an empty list is not the default sweep

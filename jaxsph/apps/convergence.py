@@ -55,6 +55,8 @@ from jaxsph.io.plots import plot_xy
 from jaxsph.observables import PROBES, pressure_probe
 from jaxsph.run import simulate
 from jaxsph.scenes import dam_break
+from jaxsph.scenes.hydrostatic import HydrostaticConfig
+from jaxsph.scenes.poiseuille import PoiseuilleConfig
 
 CASE_NAMES = ("hydrostatic", "poiseuille", "dam_break_front", "dam_break_height", "buchner_pressure",
               "lobovsky_pressure")
@@ -247,11 +249,20 @@ def cpu_model() -> str:
     return f"{name or platform.processor() or 'unknown CPU'}, {os.cpu_count()} cores"
 
 
+def check_overrides(overrides: dict, cases) -> None:
+    """Refuse (ConfigError, before any run) a setting that one of ``cases``' scenes does not have or accept: a
+    setting of the study applies to every case, so a failure inside the first run would hide it as a failed row."""
+    scenes = {"hydrostatic": HydrostaticConfig, "poiseuille": PoiseuilleConfig}
+    for cls in dict.fromkeys(scenes.get(name, dam_break.DamBreakConfig) for name in CASE_NAMES if name in cases):
+        override(cls(), dict(overrides))
+
+
 def convergence(quick=False, overrides=None, out_dir=None, log=print, cases=None):
     """Run the study (``quick``: the coarse spacings of the default suite); ``cases``: a subset of CASE_NAMES."""
     want = set(cases or CASE_NAMES)
     pick = 1 if quick else 0
     ov = dict(overrides or {})
+    check_overrides(ov, want)
     out = {name: {"metric": METRICS[name], "rows": []} for name in CASE_NAMES if name in want}
     series = {}
     t0 = time.perf_counter()
