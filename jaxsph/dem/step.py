@@ -43,6 +43,7 @@ from jax_md import space
 
 from jaxsph.config import ConfigError
 from jaxsph.dem import contact as cl
+from jaxsph.dem import contact_list as clist
 from jaxsph.dem import walls as wl
 from jaxsph.flags import Flag, combine
 from jaxsph.neighbors import NeighborSpec
@@ -70,6 +71,7 @@ class DEMPhysics:
     gravity: bool = True
     max_contacts: int = 16
     rolling: bool = False  # rolling resistance (needs friction)
+    contact_list: float = 0.0  # > 0: the tangential law on a list of contact_list x N contacts (contact_list.py)
 
 
 class DEMParams(NamedTuple):
@@ -242,6 +244,8 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         raise ConfigError(f"tangential: unknown '{ph.tangential}', allowed: mindlin, linear_ratio")
     if ph.friction and ph.tangential == "mindlin" and law != "hertz":
         raise ConfigError(f"tangential: mindlin needs contact_law=hertz (got {law}); use tangential=linear_ratio")
+    if not ph.contact_list >= 0.0:
+        raise ConfigError(f"contact_list: {ph.contact_list} must be >= 0 (contacts per particle; 0: every slot)")
     rot = ph.friction
     mindlin = ph.tangential == "mindlin"
     pdisp = pair_displacement(spec)
@@ -296,29 +300,61 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
         torque = n_contacts = None
         if rot:
             _traced("tangential")
-            w_j = gather_j(omega, pairs)
+            k_slots = nbrs.idx.shape[1]
+            capacity = min(int(math.ceil(ph.contact_list * pos.shape[0])), pos.shape[0] * k_slots)
+            gs = materialize(cl.g_star(p.youngs, p.poisson, p.youngs, p.poisson)) if mindlin else None
 
-            def tangential_velocity(v, w, v_j, w_j):
-                vc = v[:, None, :] - v_j - cross_w(r_i[..., None] * w[:, None, :] + r_j[..., None] * w_j, n)
-                return vc - cl.vdot(vc, n, keepdims=True) * n
-            vt = tangential_velocity(vel, omega, v_j, w_j)
-            dxi = p.dt * tangential_velocity(vel_half, omega_half, *gather_j((vel_half, omega_half), pairs))
-            vt, dxi = materialize(vt), materialize(dxi)
-            h_old = materialize(_lookup(hist, hist_j, nbrs.idx))
-            if mindlin:
-                gs = materialize(cl.g_star(p.youngs, p.poisson, p.youngs, p.poisson))
-                ft, h_new = cl.mindlin_force(h_old, dxi, vt, n, fn, delta, gs, rstar, mstar, damp, contact,
-                                             p.friction)
+            def tangential(h_old, v_i, w_i, v_j, w_j, vh_i, wh_i, vh_j, wh_j, n, fn, kn, delta, ri, rj, rs, ms, ct):
+                """The tangential force and the new spring of contacts (any shape (...,) with (..., dim) vectors;
+                ``ri``, ``rj`` broadcastable to (..., 1))."""
+                def tangential_velocity(v, w, v_j, w_j):
+                    vc = v - v_j - cross_w(ri * w + rj * w_j, n)
+                    return vc - cl.vdot(vc, n, keepdims=True) * n
+                vt = tangential_velocity(v_i, w_i, v_j, w_j)
+                dxi = p.dt * tangential_velocity(vh_i, wh_i, vh_j, wh_j)
+                vt, dxi = materialize(vt), materialize(dxi)
+                if mindlin:
+                    ft, h_new = cl.mindlin_force(h_old, dxi, vt, n, fn, delta, gs, rs, ms, damp, ct, p.friction)
+                else:
+                    ft, h_new = cl.tangential_force(h_old, vt, n, fn, kn, ct, p.friction, p.kt_ratio,
+                                                    p.tangential_damping, ms, p.dt, dxi)
+                return materialize(ft), materialize(h_new)
+
+            def every_slot(_):
+                """The law on all (N, K) neighbour slots."""
+                w_j = gather_j(omega, pairs)
+                vh_j, wh_j = gather_j((vel_half, omega_half), pairs)
+                h_old = materialize(_lookup(hist, hist_j, nbrs.idx))
+                ft, h_new = tangential(h_old, vel[:, None, :], omega[:, None, :], v_j, w_j, vel_half[:, None, :],
+                                       omega_half[:, None, :], vh_j, wh_j, n, fn, kn, delta, r_i[..., None],
+                                       r_j[..., None], rstar, mstar, contact)
+                return (ft,) + _store(h_new, nbrs.idx, contact, ph.max_contacts)
+
+            def listed(lst):
+                """The law on the listed contacts only (``contact_list``), the same values in the same layout."""
+                i, j = lst.row, clist.at(nbrs.idx, lst)
+                j = jnp.minimum(j, pos.shape[0] - 1)
+                h_old = materialize(clist.lookup(hist, hist_j, lst, j))
+                n_m, fn_m, kn_m, d_m, rj_m, rs_m, ms_m = (materialize(clist.at(x, lst))
+                                                          for x in (n, fn, kn, delta, r_j, rstar, mstar))
+                v_i, w_i, vh_i, wh_i, v_jm, w_jm, vh_jm, wh_jm = (materialize(x[k]) for k in (i, j)
+                                                                  for x in (vel, omega, vel_half, omega_half))
+                ft, h_new = tangential(h_old, v_i, w_i, v_jm, w_jm, vh_i, wh_i, vh_jm, wh_jm, n_m, fn_m, kn_m, d_m,
+                                       materialize(c.radius[i])[:, None], rj_m[:, None], rs_m, ms_m, lst.valid)
+                return (clist.to_slots(ft, lst, k_slots),) + clist.to_table(h_new, j, lst, ph.max_contacts,
+                                                                          pos.shape[0])
+
+            if capacity > 0 and k_slots > 0:
+                lst = clist.compact(contact, capacity)
+                ft, hist, hist_j = jax.lax.cond(lst.total <= capacity, listed, every_slot, lst)
             else:
-                ft, h_new = cl.tangential_force(h_old, vt, n, fn, kn, contact, p.friction, p.kt_ratio,
-                                                p.tangential_damping, mstar, p.dt, dxi)
-            ft, h_new = materialize(ft), materialize(h_new)
+                ft, hist, hist_j = every_slot(None)
             force = force + jnp.sum(ft, axis=1)
             torque = jnp.sum(cross_r(-r_i[..., None] * n, ft), axis=1)
-            hist, hist_j = _store(h_new, nbrs.idx, contact, ph.max_contacts)
             n_contacts = jnp.sum(contact, axis=1, dtype=jnp.int32)
             if ph.rolling:
                 _traced("rolling")
+                w_j = gather_j(omega, pairs)
                 torque = torque + jnp.sum(_rolling(omega[:, None, :] - w_j, fn, rstar, mstar, p), axis=1)
         if planes:
             _traced("walls")
