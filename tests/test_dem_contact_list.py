@@ -129,10 +129,12 @@ def test_negative_contact_list_refused():
                       NeighborSpec(box=(1.0, 1.0), cutoff=0.01, skin=0.001))
 
 
-def test_compact_table_and_lookup_equal_their_definitions():
-    """Random rows of 14 slots, contacts in 30 % of them, a table of 5 (some rows overflow it)."""
+@pytest.mark.parametrize("k", [14, 40])
+def test_compact_table_and_lookup_equal_their_definitions(k):
+    """Random rows of k slots (packed in one 32-bit word or not), contacts in 30 % of them, a table of 5 (some
+    rows overflow it)."""
     rng = np.random.default_rng(7)
-    n, k, cap, dim = 200, 14, 5, 3
+    n, cap, dim = 200, 5, 3
     idx = np.array([rng.permutation(n + 40)[:k] for _ in range(n)])
     idx = np.where(idx >= n, n, idx).astype(np.int32)
     contact = (idx < n) & (rng.uniform(size=idx.shape) < 0.3)

@@ -6,9 +6,8 @@ of ``jaxsph.apps.dem_validate.bench_dem``: 0.33 contacts per particle in 14 slot
 contact slots, row by row and within a row in slot order, in a fixed capacity of M entries (static, so the step
 stays jittable); the tangential law then runs on (M,) arrays and its results go back to the (N, K) slot layout
 (``to_slots``) and to the per-particle contact table (``to_table``, the same table as ``step._store``: each row's
-contacts in slot order, the first ``cap`` of them).  Every operation is a gather or a per-row count except one
-scatter of the M results; the row offsets are a log-depth ``lax.associative_scan`` (``jnp.cumsum`` lowers to an
-O(N^2) reduce-window on CPU).  Entries past the number of contacts are padding (``valid`` false, row N - 1,
+contacts in slot order, the first ``cap`` of them).  Every operation is a gather, a per-row count or a running
+sum / maximum, except two scatters of N row marks and of the M results.  Entries past the number of contacts are padding (``valid`` false, row N - 1,
 slot 0); the caller checks ``total <= M`` and evaluates every slot where it does not hold.
 """
 
@@ -18,6 +17,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from jaxsph.neighbors import _nth_set_bit
 
 
 class ContactList(NamedTuple):
@@ -40,35 +41,34 @@ def running_count(mask):
 def compact(contact, capacity: int) -> ContactList:
     """The contact slots of ``contact`` (N, K) as a list of ``capacity`` entries (row-major: by row, then slot).
 
-    Entry m lies in the row whose contact range [start_i, start_i + count_i) holds m (a binary search on the
-    rows' ends) and is that row's (m - start_i + 1)-th contact: the first slot whose running count reaches it."""
+    Row i's contacts take entries [start_i, start_i + count_i).  The row of entry m is the last row with contacts
+    starting at or before m (each such row's id scattered at its start, then a running maximum); its slot is
+    the position of the row's (m - start_i + 1)-th contact: the (m - start_i)-th set bit of the row's contact mask
+    packed into a 32-bit word (``neighbors._nth_set_bit``) for K <= 32, else the first slot whose running count
+    exceeds m - start_i."""
     n, k = contact.shape
-    cnt = running_count(contact)
-    count = cnt[:, -1]
-    end = jax.lax.associative_scan(jnp.add, count)
-    start = end - count
     m = jnp.arange(capacity, dtype=jnp.int32)
+    if k <= 32:
+        bits = jnp.sum(contact.astype(jnp.uint32) << jnp.arange(k, dtype=jnp.uint32), axis=1, dtype=jnp.uint32)
+        count = jax.lax.population_count(bits).astype(jnp.int32)
+    else:
+        cnt = running_count(contact)
+        count = cnt[:, -1]
+    end = jnp.cumsum(count)
+    start = end - count
     total = end[-1]
     valid = m < total
-    row = jnp.minimum(_rows_of(end, m), n - 1)
+    mark = jnp.zeros((capacity,), jnp.int32).at[jnp.where(count > 0, start, capacity)].max(
+        jnp.arange(n, dtype=jnp.int32), mode="drop")
+    row = jax.lax.cummax(mark)
     rank = m - start[row]
-    slot = jnp.minimum(jnp.sum(cnt[row] <= rank[:, None], axis=1, dtype=jnp.int32), k - 1)
+    if k <= 32:
+        slot = _nth_set_bit(bits[row], rank)
+    else:
+        slot = jnp.minimum(jnp.sum(cnt[row] <= rank[:, None], axis=1, dtype=jnp.int32), k - 1)
     row = jnp.where(valid, row, n - 1)
     slot = jnp.where(valid, slot, 0)
     return ContactList(row, slot, valid, start, count, total)
-
-
-def _rows_of(end, m):
-    """For each m, the number of rows whose ``end`` (nondecreasing) is <= m: ``searchsorted(end, m, "right")`` as
-    an unrolled binary search (ceil(log2 N) gathers of the M entries; the ``while`` loop of
-    ``jnp.searchsorted(method="scan")`` runs each of its iterations as separate operations)."""
-    n = end.shape[0]
-    pos = jnp.zeros(m.shape, jnp.int32)
-    for b in reversed(range(max(1, (n).bit_length()))):
-        cand = pos + (1 << b)
-        ok = (cand <= n) & (end[jnp.minimum(cand, n) - 1] <= m)
-        pos = jnp.where(ok, cand, pos)
-    return pos
 
 
 def at(x, lst: ContactList):

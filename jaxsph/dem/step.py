@@ -39,6 +39,7 @@ from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax_md import space
 
 from jaxsph.config import ConfigError
@@ -335,10 +336,14 @@ def make_model(physics: DEMPhysics, spec: NeighborSpec) -> Model:
                 i, j = lst.row, clist.at(nbrs.idx, lst)
                 j = jnp.minimum(j, pos.shape[0] - 1)
                 h_old = materialize(clist.lookup(hist, hist_j, lst, j))
-                n_m, fn_m, kn_m, d_m, rj_m, rs_m, ms_m = (materialize(clist.at(x, lst))
-                                                          for x in (n, fn, kn, delta, r_j, rstar, mstar))
-                v_i, w_i, vh_i, wh_i, v_jm, w_jm, vh_jm, wh_jm = (materialize(x[k]) for k in (i, j)
-                                                                  for x in (vel, omega, vel_half, omega_half))
+                n_m, fn_m, d_m, rj_m, rs_m, ms_m = (materialize(clist.at(x, lst))
+                                                    for x in (n, fn, delta, r_j, rstar, mstar))
+                kn_m = None if mindlin else materialize(clist.at(kn, lst))
+                fields = jnp.concatenate([vel, omega, vel_half, omega_half], axis=-1)  # one gather per side
+                cuts = np.cumsum([0, vel.shape[-1], omega.shape[-1], vel_half.shape[-1], omega_half.shape[-1]])
+                f_i, f_j = materialize(fields[i]), materialize(fields[j])
+                v_i, w_i, vh_i, wh_i = (f_i[:, a:b] for a, b in zip(cuts[:-1], cuts[1:]))
+                v_jm, w_jm, vh_jm, wh_jm = (f_j[:, a:b] for a, b in zip(cuts[:-1], cuts[1:]))
                 ft, h_new = tangential(h_old, v_i, w_i, v_jm, w_jm, vh_i, wh_i, vh_jm, wh_jm, n_m, fn_m, kn_m, d_m,
                                        materialize(c.radius[i])[:, None], rj_m[:, None], rs_m, ms_m, lst.valid)
                 return (clist.to_slots(ft, lst, k_slots),) + clist.to_table(h_new, j, lst, ph.max_contacts,
