@@ -4,7 +4,9 @@
     python studies/bench_dem.py [--repeats 3]
 
 Each row is ``jaxsph.apps.dem_validate.bench_dem`` (a periodic random packing, contacts everywhere, Hertz normal
-law, Hertz-Mindlin tangential law with friction); the best of ``--repeats`` calls is kept.
+law, Hertz-Mindlin tangential law with friction); the best of ``--repeats`` calls is kept.  The friction cases are
+run twice: the tangential law on every neighbour slot (the default, ``contact_list`` 0) and on a contact list of
+``BENCH_CONTACT_LIST`` contacts per particle (``DEMPhysics.contact_list``).
 """
 
 import argparse
@@ -13,7 +15,7 @@ import subprocess
 from pathlib import Path
 
 from jaxsph.apps.convergence import cpu_model
-from jaxsph.apps.dem_validate import bench_dem
+from jaxsph.apps.dem_validate import BENCH_CONTACT_LIST, bench_dem
 from jaxsph.io.atomic import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,10 +29,10 @@ def main():
     args = ap.parse_args()
     rows = []
     for dim in (2, 3):
-        for friction in (False, True):
-            runs = [bench_dem(10_000, friction=friction, dim=dim) for _ in range(args.repeats)]
+        for friction, clist in ((False, 0.0), (True, 0.0), (True, BENCH_CONTACT_LIST)):
+            runs = [bench_dem(10_000, friction=friction, dim=dim, contact_list=clist) for _ in range(args.repeats)]
             best = max(runs, key=lambda r: r["particle_steps_per_s"])
-            rows.append({"dim": dim, "friction": friction, "n_particles": 10_000,
+            rows.append({"dim": dim, "friction": friction, "contact_list": clist, "n_particles": 10_000,
                          "particle_steps_per_s": best["particle_steps_per_s"],
                          "all_particle_steps_per_s": [r["particle_steps_per_s"] for r in runs],
                          "target": best.get("target"), "passed": best.get("passed")})

@@ -8,6 +8,7 @@ A, B, A, B, ... ``--rounds`` times.  Prints particle-steps/s of each (best and m
 medians, and writes the rows to ``--out`` (JSON).
 
     PYTHONPATH=$PWD .venv/bin/python studies/dem_speed.py --base main          # about 3 minutes on 2 cores
+    PYTHONPATH=$PWD .venv/bin/python studies/dem_speed.py --base main --contact-list 1.2   # + the contact list
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ def extract_base(ref: str, where: Path) -> str:
     return commit
 
 
-def scene(pkg: str, n_particles: int, dim: int, friction: bool, dtype: str = "float32"):
+def scene(pkg: str, n_particles: int, dim: int, friction: bool, dtype: str = "float32", contact_list: float = 0.0):
     """The ``bench_dem`` scene built with package ``pkg``: a jitted run(state, nbrs) and its inputs."""
     nb = importlib.import_module(f"{pkg}.neighbors")
     ds = importlib.import_module(f"{pkg}.dem.step")
@@ -66,8 +67,9 @@ def scene(pkg: str, n_particles: int, dim: int, friction: bool, dtype: str = "fl
     pos = (grid + 0.5) * a
     vel = rng.normal(0.0, 0.5, pos.shape)
     radius = R * rng.uniform(0.85, 1.0, n_particles)
+    extra = {"contact_list": contact_list} if contact_list > 0 else {}  # a base without the option runs without it
     ph = ds.DEMPhysics(dim=dim, contact_law="hertz", friction=friction, gravity=False, tangential="mindlin",
-                       max_contacts=16 if dim == 3 else 8)
+                       max_contacts=16 if dim == 3 else 8, **extra)
     spec = nb.NeighborSpec(box=(box,) * dim, cutoff=2.0 * R, skin=skin * R, periodic=True)
     tc = ds.contact_duration("hertz", 1e7, 0.3, 1e10, 0.3, 2500.0, 0.85 * R, 2.0, 100.0, walls=False)
     p = ds.DEMParams(dt=0.02 * tc, g=0.0, density=2500.0, youngs=1e7, poisson=0.3, restitution=0.7, friction=0.5,
@@ -84,9 +86,9 @@ def scene(pkg: str, n_particles: int, dim: int, friction: bool, dtype: str = "fl
     return model, p, s0, c, nbrs, rollout, lambda nn: nb.grow(fn, s0.pos, spec, nn)
 
 
-def compiled(pkg, n_particles, dim, friction, n_steps):
+def compiled(pkg, n_particles, dim, friction, n_steps, contact_list=0.0):
     """(run, final state) of the scene; a run whose list overflowed is re-run with a grown list (as bench_dem)."""
-    model, p, s0, c, nbrs, rollout, grow = scene(pkg, n_particles, dim, friction)
+    model, p, s0, c, nbrs, rollout, grow = scene(pkg, n_particles, dim, friction, contact_list=contact_list)
     run = jax.jit(lambda s, nn: rollout(model, p, s, c, nn, n_steps)[0::3])
     for _ in range(4):
         f = run.lower(s0, nbrs).compile()
@@ -104,6 +106,8 @@ def main():
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--cases", default="3:1,2:1,3:0", help="dim:friction, comma separated")
+    ap.add_argument("--contact-list", type=float, default=0.0,
+                    help="with friction, also time this tree with DEMPhysics.contact_list set to this (head_list)")
     ap.add_argument("--out", default=str(ROOT / "studies" / "results" / "dem_speed.json"))
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="jaxsph_base_"))
@@ -112,12 +116,15 @@ def main():
     rows = []
     for case in a.cases.split(","):
         dim, fr = (int(x) for x in case.split(":"))
-        runs = {k: compiled(pkg, a.n, dim, bool(fr), a.steps) for k, pkg in (("base", "jaxsph_base"),
-                                                                           ("head", "jaxsph"))}
-        diff = float(np.max(np.abs(np.asarray(runs["base"][1].pos) - np.asarray(runs["head"][1].pos))))
-        walls = {"base": [], "head": []}
+        variants = [("base", "jaxsph_base", 0.0), ("head", "jaxsph", 0.0)]
+        if fr and a.contact_list > 0:
+            variants.append(("head_list", "jaxsph", a.contact_list))
+        runs = {k: compiled(pkg, a.n, dim, bool(fr), a.steps, cl_) for k, pkg, cl_ in variants}
+        diff = {k: float(np.max(np.abs(np.asarray(runs["base"][1].pos) - np.asarray(runs[k][1].pos))))
+                for k in runs if k != "base"}
+        walls = {k: [] for k in runs}
         for _ in range(a.rounds):
-            for k in ("base", "head"):
+            for k in runs:
                 t0 = time.perf_counter()
                 runs[k][0]()
                 walls[k].append(time.perf_counter() - t0)
@@ -126,11 +133,17 @@ def main():
         row = dict(dim=dim, friction=bool(fr), n_particles=a.n, n_steps=a.steps, rounds=a.rounds,
                    base_particle_steps_per_s=rate["base"], head_particle_steps_per_s=rate["head"],
                    base_best=best["base"], head_best=best["head"], speedup=rate["head"] / rate["base"],
-                   max_position_difference_m=diff)
+                   max_position_difference_m=diff["head"])
+        if "head_list" in runs:
+            row.update(contact_list=a.contact_list, head_list_particle_steps_per_s=rate["head_list"],
+                       head_list_best=best["head_list"], speedup_list=rate["head_list"] / rate["base"],
+                       max_position_difference_list_m=diff["head_list"])
+        print(f"dim {dim} friction {bool(fr)}: " + ", ".join(f"{k} {rate[k]:.3g}" for k in runs) +
+              f" particle-steps/s (median of {a.rounds}); " + ", ".join(f"{k}/base {rate[k] / rate['base']:.2f}x"
+                                                                        for k in runs if k != "base") +
+              "; max |pos difference| to base after %d steps (float32) " % a.steps +
+              ", ".join(f"{k} {d:.2e} m" for k, d in diff.items()), flush=True)
         rows.append(row)
-        print(f"dim {dim} friction {bool(fr)}: base {rate['base']:.3g}  head {rate['head']:.3g} particle-steps/s "
-              f"(median of {a.rounds}), speedup {row['speedup']:.2f}x; best {best['base']:.3g} / {best['head']:.3g}; "
-              f"max |pos difference| after {a.steps} steps (float32) {diff:.2e} m", flush=True)
     out = dict(command=" ".join(["studies/dem_speed.py"] + sys.argv[1:]), date=datetime.datetime.now(
         datetime.timezone.utc).isoformat(timespec="seconds"), base_commit=base, head_commit=head,
         device=str(jax.devices()[0]), machine=f"{cpu_model()}, float32",

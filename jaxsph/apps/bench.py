@@ -11,7 +11,7 @@ import numpy as np
 from jax import lax
 
 from jaxsph import neighbors as nb
-from jaxsph.apps.dem_validate import bench_dem
+from jaxsph.apps.dem_validate import BENCH_CONTACT_LIST, bench_dem
 from jaxsph.config import override
 from jaxsph.gradients import value_and_grad
 from jaxsph.params import SPHParams
@@ -249,7 +249,9 @@ def bench(overrides=None, quick=False):
     out["grad_best"] = best["gradient"]
     out["dem_2d"] = [bench_dem(n, friction=False, dim=2) for n in sizes] + [bench_dem(10_000, friction=True, dim=2)]
     if not quick:
-        out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3), bench_dem(10_000, friction=True, dim=3)]
+        out["dem_2d"].append(bench_dem(10_000, friction=True, dim=2, contact_list=BENCH_CONTACT_LIST))
+        out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3), bench_dem(10_000, friction=True, dim=3),
+                         bench_dem(10_000, friction=True, dim=3, contact_list=BENCH_CONTACT_LIST)]
         out["sph_3d"] = [bench_spheric2(0.045), bench_spheric2(0.03, steps=20)]
         out["sph_3d_cube"] = [bench_sph_3d(30_000), bench_sph_3d(30_000, speed=0.005)]
         out["gather_vs_scatter"] = bench_gather_scatter()

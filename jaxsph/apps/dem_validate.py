@@ -34,6 +34,9 @@ RESTITUTIONS = (0.2, 0.4, 0.6, 0.8, 0.98)
 # bench_dem's particle-steps/s targets at 10 k particles (issue 22: 3-D with friction 2e6, 2-D with friction 5e6;
 # issue 8: 3e6 without friction)
 BENCH_TARGETS = {(3, True): 2e6, (2, True): 5e6}
+# the bench rows with the tangential law on a contact list (``DEMPhysics.contact_list``, contacts per particle):
+# the bench packing reaches 0.99 contacts per particle in 3-D within its 200 steps
+BENCH_CONTACT_LIST = 1.2
 
 
 def _stack(tree, n):
@@ -189,12 +192,14 @@ def sweep_dem_bounce(restitutions: list, overrides: dict = None, fd_step: float 
 
 
 def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_steps: int = 200,
-              dtype: str = "float32", contact_law: str = "hertz", skin: float = None) -> dict:
+              dtype: str = "float32", contact_law: str = "hertz", skin: float = None,
+              contact_list: float = 0.0) -> dict:
     """Particle-steps per second of the DEM step (jitted scan of ``n_steps``) on a periodic random packing at
     solid fraction ~0.45 with random velocities (contacts everywhere), no gravity; with ``friction`` Hertz-Mindlin
     tangential contact (mu = 0.5).  ``target``: ``BENCH_TARGETS`` (3e6 where none is set); ``passed`` against it.  ``skin`` (in R; default 0.4 in
     2-D, 0.8 in 3-D: measured 1.11 / 1.92 / 1.22e6 particle-steps/s at 0.4 / 0.8 / 1.2 R in 3-D, the last with
-    44 slots instead of 14)."""
+    44 slots instead of 14).  ``contact_list``: ``DEMPhysics.contact_list`` (contacts per particle of the tangential
+    law's contact list; 0: every neighbour slot)."""
     skin = (0.4 if dim == 2 else 0.8) if skin is None else skin
     R = 0.005
     side_n = int(np.ceil(n_particles ** (1.0 / dim)))
@@ -207,7 +212,7 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
     radius = R * rng.uniform(0.85, 1.0, n_particles)
     ph = DEMPhysics(dim=dim, contact_law=contact_law, friction=friction, gravity=False,
                     tangential="mindlin" if contact_law == "hertz" else "linear_ratio",
-                    max_contacts=16 if dim == 3 else 8)
+                    max_contacts=16 if dim == 3 else 8, contact_list=contact_list)
     spec = NeighborSpec(box=(box,) * dim, cutoff=2.0 * R, skin=skin * R, periodic=True)
     tc = contact_duration(contact_law, 1e7, 0.3, 1e10, 0.3, 2500.0, 0.85 * R, 2.0, 100.0, walls=False)
     dt = 0.02 * tc
@@ -239,6 +244,7 @@ def bench_dem(n_particles: int = 10000, friction: bool = False, dim: int = 3, n_
     (st, nbo, wall, t_compile), nbrs, _ = nb.until_fits(attempt, nbrs, lambda nn: nb.grow(fn, s0.pos, spec, nn),
                                                         max_regrows=3, n_steps=n_steps)
     return dict(case="dem_bench", n_particles=n_particles, dim=dim, friction=friction, contact_law=contact_law,
+                contact_list=contact_list,
                 dtype=dtype, n_steps=n_steps, neighbors_per_particle=int(nbrs.idx.shape[1]),
                 overflow=bool(jnp.any(nbo.did_buffer_overflow)), wall_time_s=wall, compile_time_s=t_compile,
                 particle_steps_per_s=n_particles * n_steps / wall, target=target,
