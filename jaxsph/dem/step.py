@@ -27,6 +27,13 @@ re-compacted to the contacts now active.  A particle with more contacts than slo
 extra ones: ``n_contacts`` records the count and ``check`` raises ``Flag.CONTACT_OVERFLOW``.  Wall histories are
 (N, walls, dim) arrays.
 
+The tangential law runs on every (N, K) neighbour slot by default.  With ``contact_list`` > 0 it runs on a list of
+the step's contacts of ceil(contact_list x N) entries (``contact_list.compact``: gathers of the slot fields, the
+law on the list, one scatter back to the slot layout and the table built from the list), the same values to
+round-off; a step with more contacts than the list holds takes the every-slot evaluation (``lax.cond``, so
+under ``vmap`` both run: leave it at 0 for batched runs).  The table, its overflow flag and the state are the
+same either way.
+
 ``check`` raises ``Flag.TIME_STEP`` when dt > ``dt_max`` or when a contact the particles can make at their current
 speeds would last fewer than ``min_contact_steps`` steps (``contact_steps``).
 """
