@@ -156,9 +156,10 @@ def bench(which: str) -> str:
     for key, title in (("dem_2d", "DEM, 2-D"), ("dem_3d", "DEM, 3-D")):
         if key in d:
             out.append(f"**{title}** (Hertz, float32)\n\n" + _table(
-                ["particles", "friction", "steps", "particle-steps/s", "neighbour slots", "compile (s)"],
-                [[r["n_particles"], _g(r["friction"]), r["n_steps"], r["particle_steps_per_s"],
-                  _slots(r), f"{r['compile_time_s']:.2g}"] for r in d[key]]))
+                ["particles", "friction", "contact list", "steps", "particle-steps/s", "neighbour slots",
+                 "compile (s)"],
+                [[r["n_particles"], _g(r["friction"]), f"{r.get('contact_list', 0.0):g}", r["n_steps"],
+                  r["particle_steps_per_s"], _slots(r), f"{r['compile_time_s']:.2g}"] for r in d[key]]))
     cube = d.get("sph_3d_cube", [r for r in d.get("sph_3d", []) if "speed_over_c0" in r])
     flow = [r for r in d.get("sph_3d", []) if "speed_over_c0" not in r]
     if flow:
