@@ -7,6 +7,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from matplotlib.colors import to_rgb
+from PIL import Image, ImageSequence
 
 from jaxsph.io import (
     FrameWriter,
@@ -21,6 +23,7 @@ from jaxsph.io import (
     read_pvd,
     write_json,
 )
+from jaxsph.io.plots import BODY_COLOR
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SMALL = {"figsize": (2.5, 2.0), "dpi": 50}
@@ -161,6 +164,45 @@ def test_gif_animation(tmp_path):
     with Image.open(path) as im:
         assert im.n_frames == 4
     assert no_temp_files(tmp_path)
+
+
+def _body_frames():
+    """Three frames of a body scene's fields: a fluid block, a wall row, and a 5 x 5 body (body_id 0) moving
+    right by 0.2 m a frame."""
+    g = np.stack(np.meshgrid(np.arange(5), np.arange(5), indexing="ij"), -1).reshape(-1, 2) * 0.02
+    fluid, wall = g * 2 + [0.1, 0.3], np.c_[np.linspace(0, 1, 30), np.zeros(30)]
+    frames = []
+    for k in range(3):
+        pos = np.concatenate([fluid, g + [0.1 + 0.2 * k, 0.1], wall])
+        n_f, n_b = len(fluid), len(g)
+        frames.append((0.1 * k, {"pos": pos, "vel": np.ones_like(pos), "is_fluid": np.arange(len(pos)) < n_f,
+                                 "body_id": np.where((np.arange(len(pos)) >= n_f) & (np.arange(len(pos)) < n_f + n_b), 0, -1)}))
+    return frames
+
+
+def _brown_pixels(path):
+    """Per GIF frame: (count, mean column) of the pixels within 20 of BODY_COLOR in each RGB channel (the
+    palette keeps it exact; the colour bar's olive is 33 off in green)."""
+    want = np.array(to_rgb(BODY_COLOR)) * 255
+    out = []
+    with Image.open(path) as im:
+        for fr in ImageSequence.Iterator(im):
+            a = np.asarray(fr.convert("RGB"), float)
+            hit = np.all(np.abs(a - want) < 20, -1)
+            out.append((int(hit.sum()), float(np.nonzero(hit)[1].mean()) if hit.any() else np.nan))
+    return out
+
+
+def test_gif_draws_bodies_in_body_colour(tmp_path):
+    """The frames of a body scene carry body_id: every GIF frame has body-coloured pixels, and they move right
+    with the body; read without body_id (``body_id_field=None``) the same frames have none (the body is a wall)."""
+    frames = _body_frames()
+    got = _brown_pixels(animate_particles(tmp_path / "b.gif", frames, figsize=(3.0, 2.0), dpi=50))
+    assert len(got) == 3 and all(n > 20 for n, _ in got)
+    assert got[0][1] < got[1][1] < got[2][1]
+    plain = _brown_pixels(animate_particles(tmp_path / "w.gif", frames, figsize=(3.0, 2.0), dpi=50,
+                                            body_id_field=None))
+    assert all(n == 0 for n, _ in plain)
 
 
 def test_mp4_falls_back_to_gif_without_ffmpeg(tmp_path):

@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib import animation
 
 from jaxsph.io.atomic import atomic_path
-from jaxsph.io.plots import draw_particles, draw_rect, marker_size, new_figure
+from jaxsph.io.plots import BODY_COLOR, draw_particles, draw_rect, marker_size, new_figure
 
 
 def _color_of(fields: dict, name: str | None):
@@ -33,14 +33,16 @@ def animate_particles(path, frames: list, color_field: str | None = "speed", fps
                       is_fluid_field: str | None = "is_fluid", cmap: str = "viridis", clabel: str | None = None,
                       title: str = "", axes: tuple[int, int] | None = None, vmin=None, vmax=None, rect=None,
                       xlim=None, ylim=None, max_frames: int | None = None, figsize=None,
-                      dpi: int = 100) -> Path:
+                      dpi: int = 100, body_id_field: str | None = "body_id") -> Path:
     """Animate ``frames`` = [(time s, fields), ...] (fields as for FrameWriter) to ``path`` atomically.
 
     ``.gif`` uses PillowWriter (all frames held in memory: use ``max_frames`` to subsample long runs);
     ``.mp4`` uses ffmpeg, falling back to a ``.gif`` next to it with a warning when ffmpeg is missing.
     The color range (``vmin``/``vmax``, default min/max over all frames) and axis limits are fixed
-    over the animation; ``figsize`` (in) defaults to the data's aspect; ``color_field="speed"`` is derived from ``"vel"`` when absent.  Returns the
-    path actually written.
+    over the animation; ``figsize`` (in) defaults to the data's aspect; ``color_field="speed"`` is derived from
+    ``"vel"`` when absent.  Frames with a ``body_id_field`` (N,) int (-1 off the bodies, as the frames of a body
+    scene carry it) draw the rigid bodies' particles in BODY_COLOR over the walls, as ``plot_particles`` does.
+    Returns the path actually written.
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -62,6 +64,11 @@ def animate_particles(path, frames: list, color_field: str | None = "speed", fps
         if is_fluid_field and is_fluid_field in f:
             return np.asarray(f[is_fluid_field], bool)
         return np.ones(n, bool)
+
+    def body_of(f):
+        if body_id_field and body_id_field in f:
+            return np.asarray(f[body_id_field]) >= 0
+        return np.zeros(len(f["pos"]), bool)
 
     poss = [np.asarray(f["pos"], float) for _, f in frames]
     dim = poss[0].shape[1]
@@ -92,9 +99,15 @@ def animate_particles(path, frames: list, color_field: str | None = "speed", fps
     fl0 = fluid_of(frames[0][1])
     sc, walls = draw_particles(ax, poss[0], colors[0] if has_color else None, cmap=cmap,
                                clabel=clabel if clabel is not None else _default_clabel(color_field),
-                               is_fluid=fl0, axes=(i, j), vmin=vmin, vmax=vmax, size=s, colorbar=has_color)
+                               is_fluid=fl0, axes=(i, j), vmin=vmin, vmax=vmax, size=s, colorbar=has_color,
+                               body_id=frames[0][1].get(body_id_field) if body_id_field else None)
     if walls is None:
         walls = ax.scatter(np.empty(0), np.empty(0), s=s, c="0.6", marker="s", linewidths=0)
+    bodies = [body_of(f) for _, f in frames]
+    body_art = next((c for c in ax.collections if c.get_label() == "body"), None)
+    if body_art is None and any(b.any() for b in bodies):  # bodies appear after frame 0
+        body_art = ax.scatter(np.empty(0), np.empty(0), s=max(s, 4.0), c=BODY_COLOR, marker="o", linewidths=0,
+                              label="body", zorder=3)
     ax.set_xlim(*xl)
     ax.set_ylim(*yl)
     fig.tight_layout()
@@ -108,7 +121,10 @@ def animate_particles(path, frames: list, color_field: str | None = "speed", fps
             sc.set_offsets(np.c_[p[fl, i], p[fl, j]])
             if has_color:
                 sc.set_array(colors[k][fl])
-            walls.set_offsets(np.c_[p[~fl, i], p[~fl, j]])
+            wall = ~fl & ~bodies[k]
+            walls.set_offsets(np.c_[p[wall, i], p[wall, j]])
+            if body_art is not None:
+                body_art.set_offsets(np.c_[p[bodies[k], i], p[bodies[k], j]])
             head.set_text(f"{title}  t = {float(t):.3f} s" if title else f"t = {float(t):.3f} s")
             writer.grab_frame()
     return path
