@@ -20,7 +20,9 @@ L_{n+1} - L_n = dt sum_i x_n x F_i(x_n) = 0 (x_{n+1} x v_{n+1/2} = x_n x v_{n+1/
 max_n |L_n - L_0| over the run, relative to |L_0| and to the sum of the moduli of the terms of L_0 (``scale``).
 
 The ``perturbed`` runs replace the bodies' torque by a wrong one (sign, none, a lever arm 10 % long) to show the
-size of the drift the test has to catch.
+size of the drift the test has to catch; ``VARIANTS`` (float64) turn on terms that do not conserve L exactly:
+XSPH (Monaghan 1989: particles move with a smoothed velocity, not with v) and the laminar viscosity of Morris,
+Fox & Zhu (1997, J. Comput. Phys. 136, 214), whose pair force is along v_i - v_j, not along x_i - x_j.
 """
 
 from __future__ import annotations
@@ -49,11 +51,15 @@ from jaxsph.sph.state import Consts, State
 from jaxsph.sph.step import make_model
 
 OUT = Path(__file__).resolve().parent / "results"
+# terms whose pair forces are not central or whose positions do not move with v: L is not conserved exactly
+VARIANTS = (("xsph", (("xsph", True),), (("eps_xsph", 0.5),)),
+            ("laminar_nu_1e-4", (("viscosity", "laminar"),), (("nu", 1e-4),)))
 CENTRE = np.array([0.5, 0.5])  # m, the fixed point of L and the fluid disc's centre
 
 
-def free_setup(dp=0.01, dtype=jnp.float32, omega=2.0, radius=0.12, box=1.0):
-    """(model, params, state, consts, n_fluid) of the module doc's set-up at ``dp`` in ``dtype``."""
+def free_setup(dp=0.01, dtype=jnp.float32, omega=2.0, radius=0.12, box=1.0, physics=(), params=()):
+    """(model, params, state, consts, n_fluid) of the module doc's set-up at ``dp`` in ``dtype``; ``physics`` and
+    ``params``: (name, value) pairs overriding ``Physics`` and ``SPHParams`` fields."""
     c = CENTRE
     bodies = [bd.Body("disc", tuple(c + [0.05, 0.01]), (0.03,), 700.0),
               bd.Body("box", tuple(c + [-0.12, 0.0]), (0.06, 0.04), 400.0, 0.3)]
@@ -69,7 +75,7 @@ def free_setup(dp=0.01, dtype=jnp.float32, omega=2.0, radius=0.12, box=1.0):
     fluid = fluid[keep]
     n_f = len(fluid)
     bm = bd.BodyModel(len(bodies), len(pos_b), "linear", False, (), True)
-    ph = Physics(dp=dp, gravity=False, bodies=bm)
+    ph = Physics(dp=dp, gravity=False, bodies=bm, **dict(physics))
     spec = NeighborSpec(box=(box, box), cutoff=ph.cutoff, skin=0.3 * dp, periodic=False)
     model = make_model(ph, spec, n_fluid=n_f)
     pos = np.concatenate([fluid, pos_b])
@@ -79,7 +85,7 @@ def free_setup(dp=0.01, dtype=jnp.float32, omega=2.0, radius=0.12, box=1.0):
     r = pos_b - body0[owner][:, bd.X]
     vel[n_f:] = body0[owner][:, bd.V] + body0[owner][:, bd.OMEGA][:, None] * np.stack([-r[:, 1], r[:, 0]], -1)
     c0 = 10.0
-    p = SPHParams(c0=c0, g=0.0, alpha=0.1, dt=0.25 * ph.h / (c0 + 1.0)).astype(dtype)
+    p = SPHParams(**{"c0": c0, "g": 0.0, "alpha": 0.1, "dt": 0.25 * ph.h / (c0 + 1.0), **dict(params)}).astype(dtype)
     bc = bd.body_consts(bodies, owner, offset, surf, dp, stiffness=1e4, restitution=0.5, dtype=dtype)
     state = State(jnp.asarray(pos, dtype), jnp.asarray(vel, dtype), jnp.full(len(pos), 1000.0, dtype),
                   bodies=jnp.asarray(body0, dtype))
@@ -104,14 +110,20 @@ def observer(n_f, dp):
     return observe
 
 
-def run(dtype=jnp.float32, n_steps=1000, dp=0.01):
-    """Observables (float64 numpy, stacked over the steps) and n_fluid; the total L is obs["fluid"] +
-    obs["bodies"].sum(1).  Asserts that no neighbour was dropped and no flag was raised."""
-    model, p, state, consts, n_f = free_setup(dp, dtype)
+def run(dtype=jnp.float32, n_steps=1000, dp=0.01, physics=(), params=()):
+    """Observables (float64 numpy) of the initial state and after each step, and n_fluid; the total L is
+    obs["fluid"] + obs["bodies"].sum(1).  Raises RuntimeError when a neighbour was dropped or a flag raised."""
+    model, p, state, consts, n_f = free_setup(dp, dtype, physics=physics, params=params)
     fn = nb.make(model.spec)
     nbrs = nb.grow(fn, state.pos, model.spec, nb.allocate(fn, state.pos, model.spec), factor=1.5)
-    go = jax.jit(lambda s, nb_: rollout(model, p, s, consts, nb_, n_steps, observer(n_f, dp)))
-    _, obs, health, nbrs = go(state, nbrs)
+    observe = observer(n_f, dp)
+
+    @jax.jit
+    def go(s, nb_):
+        _, obs, health, nb_ = rollout(model, p, s, consts, nb_, n_steps, observe)
+        first = observe(s, p, consts)
+        return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, obs), health, nb_
+    obs, health, nbrs = go(state, nbrs)
     if bool(nbrs.did_buffer_overflow) or int(health.step) >= 0:
         raise RuntimeError(f"angular momentum run failed: overflow {bool(nbrs.did_buffer_overflow)}, "
                            f"flag at step {int(health.step)}")
@@ -143,9 +155,9 @@ def perturbed(kind):
         bd.body_sums = orig
 
 
-def case(dtype, n_steps, dp):
+def case(dtype, n_steps, dp, physics=(), params=()):
     t = time.perf_counter()
-    obs, n_f = run(dtype, n_steps, dp)
+    obs, n_f = run(dtype, n_steps, dp, physics, params)
     rel_l, rel_scale, bodies = drift(obs)
     P = obs["momentum"]
     return dict(dtype=jnp.dtype(dtype).name, n_fluid=n_f, L0=float(obs["fluid"][0] + obs["bodies"][0].sum()),
@@ -168,7 +180,12 @@ def main(argv=None):
     for kind in ("sign", "none", "arm"):
         with perturbed(kind):
             wrong[kind] = case(jnp.float32, a.steps, a.dp)
-    data = dict(case="angular_momentum_free_space", dp=a.dp, n_steps=a.steps, runs=runs, perturbed_float32=wrong)
+    other = {}
+    with jax.enable_x64(True):
+        for name, ph, pa in VARIANTS:
+            other[name] = dict(physics=dict(ph), params=dict(pa), **case(jnp.float64, a.steps, a.dp, ph, pa))
+    data = dict(case="angular_momentum_free_space", dp=a.dp, n_steps=a.steps, runs=runs, perturbed_float32=wrong,
+                other_terms_float64=other)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     data.update(command="PYTHONPATH=. python studies/bodies_angmom.py " + " ".join(sys.argv[1:] if argv is None else argv),
                 date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), commit=commit,
