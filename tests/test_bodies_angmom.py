@@ -21,14 +21,15 @@ def _check(obs, tol):
 
 def test_angular_momentum_free_space_float32():
     """Total L = sum_f m r x v + sum_b (I omega + M R x V) about the disc's centre drifts by < 4e-6 of the sum of
-    the moduli of its terms over 1 000 float32 steps: measured 4.4e-7, the float32 round-off of a 1 000-step sum;
-    a torque of the wrong sign drifts 1.6e-2, none 4.2e-3, lever arms 10 % long 2.0e-4."""
+    the moduli of its terms over 1 000 float32 steps: measured 3.7e-7 to 4.5e-7 (study, test XLA flags), the
+    float32 round-off of 1 000 steps; a torque of the wrong sign drifts 1.6e-2, none 4.2e-3, lever arms 10 %
+    long 2.0e-4 (studies/results/bodies_angmom.json, "perturbed_float32")."""
     obs, _ = sa.run(jnp.float32, 1000)
     _check(obs, 4e-6)
 
 
 @pytest.mark.x64
 def test_angular_momentum_free_space_float64():
-    """The same in float64 over 300 steps: < 1e-13 (measured 7e-16 over 1 000 steps)."""
+    """The same in float64 over 300 steps: < 1e-13 (measured 7e-16 over 300 steps, 9e-16 over 1 000)."""
     obs, _ = sa.run(jnp.float64, 300)
     _check(obs, 1e-13)
