@@ -20,7 +20,9 @@ L_{n+1} - L_n = dt sum_i x_n x F_i(x_n) = 0 (x_{n+1} x v_{n+1/2} = x_n x v_{n+1/
 max_n |L_n - L_0| over the run, relative to |L_0| and to the sum of the moduli of the terms of L_0 (``scale``).
 
 The ``perturbed`` runs replace the bodies' torque by a wrong one (sign, none, a lever arm 10 % long) to show the
-size of the drift the test has to catch; ``VARIANTS`` (float64) turn on terms that do not conserve L exactly:
+size of the drift the test has to catch; "collision" (float64) sends the disc into the box, so that the DEM
+contact (forces at the contact's midpoint, equal and opposite) trades L between them, and the same run without
+contacts shows how much; ``VARIANTS`` (float64) turn on terms that may not conserve L exactly:
 XSPH (Monaghan 1989: particles move with a smoothed velocity, not with v) and the laminar viscosity of Morris,
 Fox & Zhu (1997, J. Comput. Phys. 136, 214), whose pair force is along v_i - v_j, not along x_i - x_j.
 """
@@ -57,16 +59,17 @@ VARIANTS = (("xsph", (("xsph", True),), (("eps_xsph", 0.5),)),
 CENTRE = np.array([0.5, 0.5])  # m, the fixed point of L and the fluid disc's centre
 
 
-def free_setup(dp=0.01, dtype=jnp.float32, omega=2.0, radius=0.12, box=1.0, physics=(), params=()):
+def free_setup(dp=0.01, dtype=jnp.float32, omega=2.0, radius=0.12, box=1.0, physics=(), params=(), collide=False):
     """(model, params, state, consts, n_fluid) of the module doc's set-up at ``dp`` in ``dtype``; ``physics`` and
-    ``params``: (name, value) pairs overriding ``Physics`` and ``SPHParams`` fields."""
+    ``params``: (name, value) pairs overriding ``Physics`` and ``SPHParams`` fields; ``collide``: the disc
+    starts 1.2 cm from the box, moving 0.3 m/s towards it, so that the two meet through the DEM contact."""
     c = CENTRE
-    bodies = [bd.Body("disc", tuple(c + [0.05, 0.01]), (0.03,), 700.0),
+    bodies = [bd.Body("disc", tuple(c + ([-0.045, 0.0] if collide else [0.05, 0.01])), (0.03,), 700.0),
               bd.Body("box", tuple(c + [-0.12, 0.0]), (0.06, 0.04), 400.0, 0.3)]
     pos_b, owner, offset, surf, body0 = bd.place(bodies, dp, 3)
     for k, b in enumerate(bodies):
         rel = np.asarray(b.centre) - c
-        body0[k, bd.V] = omega * np.array([-rel[1], rel[0]]) + [0.05, -0.03 * k]
+        body0[k, bd.V] = omega * np.array([-rel[1], rel[0]]) + ([[-0.3, 0.0], [0.1, 0.0]][k] if collide else [0.05, -0.03 * k])
         body0[k, bd.OMEGA] = omega + 3.0 * (1 - 2 * k)
     fluid = geometry.lattice(c - radius, c + radius, dp)
     keep = np.linalg.norm(fluid - c, axis=1) < radius
@@ -110,10 +113,10 @@ def observer(n_f, dp):
     return observe
 
 
-def run(dtype=jnp.float32, n_steps=1000, dp=0.01, physics=(), params=()):
+def run(dtype=jnp.float32, n_steps=1000, dp=0.01, physics=(), params=(), collide=False):
     """Observables (float64 numpy) of the initial state and after each step, and n_fluid; the total L is
     obs["fluid"] + obs["bodies"].sum(1).  Raises RuntimeError when a neighbour was dropped or a flag raised."""
-    model, p, state, consts, n_f = free_setup(dp, dtype, physics=physics, params=params)
+    model, p, state, consts, n_f = free_setup(dp, dtype, physics=physics, params=params, collide=collide)
     fn = nb.make(model.spec)
     nbrs = nb.grow(fn, state.pos, model.spec, nb.allocate(fn, state.pos, model.spec), factor=1.5)
     observe = observer(n_f, dp)
@@ -139,6 +142,21 @@ def drift(obs):
 
 
 @contextlib.contextmanager
+def without_contacts():
+    """The bodies' DEM contacts switched off while inside (to show that a collision run has one)."""
+    orig = bd.contact_forces
+
+    def none(*args):
+        force, torque = orig(*args)
+        return 0.0 * force, 0.0 * torque
+    bd.contact_forces = none
+    try:
+        yield
+    finally:
+        bd.contact_forces = orig
+
+
+@contextlib.contextmanager
 def perturbed(kind):
     """The bodies' fluid torque made wrong while inside: "sign" (-T), "none" (0), "arm" (lever arms x 1.1)."""
     orig = bd.body_sums
@@ -155,16 +173,17 @@ def perturbed(kind):
         bd.body_sums = orig
 
 
-def case(dtype, n_steps, dp, physics=(), params=()):
+def case(dtype, n_steps, dp, physics=(), params=(), collide=False):
     t = time.perf_counter()
-    obs, n_f = run(dtype, n_steps, dp, physics, params)
+    obs, n_f = run(dtype, n_steps, dp, physics, params, collide)
     rel_l, rel_scale, bodies = drift(obs)
     P = obs["momentum"]
     return dict(dtype=jnp.dtype(dtype).name, n_fluid=n_f, L0=float(obs["fluid"][0] + obs["bodies"][0].sum()),
                 scale0=float(obs["scale"][0]), drift_rel_L=rel_l, drift_rel_scale=rel_scale,
                 bodies_L_change_rel=bodies,
                 momentum_drift_rel=float(np.abs(P - P[0]).max() / np.linalg.norm(P[0])),
-                r_max=float(obs["r_max"].max()), wall_s=time.perf_counter() - t)
+                bodies_L_end=obs["bodies"][-1].tolist(), r_max=float(obs["r_max"].max()),
+                wall_s=time.perf_counter() - t)
 
 
 def main(argv=None):
@@ -184,6 +203,9 @@ def main(argv=None):
     with jax.enable_x64(True):
         for name, ph, pa in VARIANTS:
             other[name] = dict(physics=dict(ph), params=dict(pa), **case(jnp.float64, a.steps, a.dp, ph, pa))
+        other["collision"] = case(jnp.float64, a.steps, a.dp, collide=True)
+        with without_contacts():
+            other["collision_without_contacts"] = case(jnp.float64, a.steps, a.dp, collide=True)
     data = dict(case="angular_momentum_free_space", dp=a.dp, n_steps=a.steps, runs=runs, perturbed_float32=wrong,
                 other_terms_float64=other)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
