@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib import animation
 
 from jaxsph.io.atomic import atomic_path
-from jaxsph.io.plots import BODY_COLOR, draw_particles, draw_rect, marker_size, new_figure
+from jaxsph.io.plots import BODY_COLOR, draw_particles, draw_rect, marker_size, new_figure, shown_walls
 
 
 def _color_of(fields: dict, name: str | None):
@@ -121,7 +121,7 @@ def animate_particles(path, frames: list, color_field: str | None = "speed", fps
             sc.set_offsets(np.c_[p[fl, i], p[fl, j]])
             if has_color:
                 sc.set_array(colors[k][fl])
-            wall = ~fl & ~bodies[k]
+            wall = shown_walls(p, fl, bodies[k], (i, j))
             walls.set_offsets(np.c_[p[wall, i], p[wall, j]])
             if body_art is not None:
                 body_art.set_offsets(np.c_[p[bodies[k], i], p[bodies[k], j]])

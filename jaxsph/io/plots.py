@@ -98,6 +98,19 @@ def _axes_pair(pos, axes):
     return axes
 
 
+def shown_walls(pos, is_fluid, is_body, axes) -> np.ndarray:
+    """(N,) bool: the wall particles a view on the coordinate pair ``axes`` draws: every wall particle in 2-D; in
+    3-D those within the fluid's extent along the hidden axis (the side walls in front of and behind the fluid
+    would cover it)."""
+    wall = ~np.asarray(is_fluid, bool) & ~np.asarray(is_body, bool)
+    fluid = np.asarray(is_fluid, bool)
+    if pos.shape[1] == 3 and fluid.any():
+        k = 3 - axes[0] - axes[1]
+        lo, hi = pos[fluid, k].min(), pos[fluid, k].max()
+        wall &= (pos[:, k] >= lo) & (pos[:, k] <= hi)
+    return wall
+
+
 def draw_particles(ax, pos, color=None, cmap="viridis", clabel="", is_fluid=None, axes=None, vmin=None,
                    vmax=None, size=None, colorbar=True, body_id=None):
     """Draw particles on ``ax``; returns (fluid scatter, wall scatter or None).  See plot_particles."""
@@ -110,11 +123,7 @@ def draw_particles(ax, pos, color=None, cmap="viridis", clabel="", is_fluid=None
     s = marker_size(n, tuple(ax.figure.get_size_inches())) if size is None else size
     walls = None
     body = np.zeros(n, bool) if body_id is None else np.asarray(body_id) >= 0
-    wall = ~fluid & ~body
-    if pos.shape[1] == 3 and fluid.any():  # a projection: the walls across the hidden axis would cover the fluid
-        k = 3 - i - j
-        lo, hi = pos[fluid, k].min(), pos[fluid, k].max()
-        wall &= (pos[:, k] >= lo) & (pos[:, k] <= hi)
+    wall = shown_walls(pos, fluid, body, (i, j))
     if wall.any():
         walls = ax.scatter(pos[wall, i], pos[wall, j], s=s, c=WALL_COLOR, marker="s", linewidths=0,
                            label="wall")
