@@ -3,6 +3,10 @@ jax-md's ids, order and overflow codes); ``jax_md.partition.neighbor_list`` in 2
 for cells:
 allocation (single and batched), growth on overflow.
 
+In 3-D with a fluid/wall split (``NeighborSpec.wall_from``) the list is a ``SplitNeighborList``: ``idx`` holds the
+fluid rows only, and the wall rows that can see fluid get a narrow list of their own (``wall_rows``, ``wall_idx``),
+each part with its own capacity and overflow bit.
+
 jax-md facts this module handles (jax-md 0.2.29):
 - ``allocate`` runs on the host only (not under jit/vmap); updates run inside the scanned step.
 - ``did_buffer_overflow`` is a sticky bitmask; on overflow neighbours are dropped silently, so the runner checks
@@ -22,6 +26,7 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax_md import dataclasses as jmd_dataclasses
 from jax_md import partition, space
 
 from jaxsph.flags import Flag, SimulationError
@@ -41,6 +46,7 @@ class NeighborSpec:
     periodic: bool = False
     capacity_multiplier: float = 1.25
     wall_from: int | None = None  # rows >= wall_from are walls: wall-wall pairs are left out of the list
+    wall_rows: bool = True  # with wall_from, in 3-D: the wall rows that see fluid carry a list of that fluid
 
     def __post_init__(self):
         object.__setattr__(self, "box", tuple(float(b) for b in self.box))
@@ -62,8 +68,10 @@ def make(spec: NeighborSpec):
     # 21 832 particles 1 254 -> 416 ms).  2-D (9 cells): jax-md's own list, which compiles and runs a small scene
     # cheaper (a 416-particle dam break, 355 steps with compile: 3.7 against 5.5 CPU s)
     if len(box) == 3 and np.all(spec.cutoff + spec.skin < box / 3.0):
-        return cell_neighbor_list(displacement_fn(spec), box, spec.cutoff, spec.skin, spec.capacity_multiplier,
-                                  _wall_mask(spec.wall_from))
+        if spec.wall_from is not None:
+            return cell_neighbor_list(displacement_fn(spec), box, spec.cutoff, spec.skin, spec.capacity_multiplier,
+                                      wall_from=spec.wall_from, wall_rows=spec.wall_rows)
+        return cell_neighbor_list(displacement_fn(spec), box, spec.cutoff, spec.skin, spec.capacity_multiplier)
     return partition.neighbor_list(displacement_fn(spec), jnp.asarray(box), spec.cutoff,
                                    dr_threshold=spec.skin, capacity_multiplier=spec.capacity_multiplier,
                                    format=partition.Dense, custom_mask_function=_wall_mask(spec.wall_from))
@@ -114,7 +122,33 @@ def _compact_rows(idx, n, width=None):
     return jnp.where(valid, jnp.take_along_axis(idx, col, axis=1), n), count
 
 
-def cell_neighbor_list(displacement, box, r_cutoff, skin, capacity_multiplier, custom_mask=None):
+# Overflow bits of the wall part of a ``SplitNeighborList`` (jax-md's codes use bits 0-3 of the uint8 code)
+WALL_ROWS_OVERFLOW = 32  # more wall particles see fluid than the list has wall rows (``wall_capacity``)
+WALL_SLOTS_OVERFLOW = 64  # a wall row has more fluid neighbours than its slots (``wall_occupancy``)
+
+
+@jmd_dataclasses.dataclass
+class SplitNeighborList(partition.NeighborList):
+    """A jax-md Dense list whose ``idx`` (n_fluid, max_occupancy) holds the fluid rows (particles
+    0 .. n_fluid - 1: fluid and wall neighbours), plus the wall rows that have fluid within r_cutoff + skin at
+    the build: ``wall_rows`` (wall_capacity,) their particle ids in increasing order, N for an unused row, and
+    ``wall_idx`` (wall_capacity, wall_occupancy) their fluid neighbours (N padding).  A wall particle without
+    a row has no fluid within r_cutoff + skin at the build and so none within r_cutoff until the next one (each
+    particle moves less than skin/2 in between): every sum over its fluid neighbours is zero.
+    ``did_buffer_overflow`` also reports the wall part's bits (``WALL_ROWS_OVERFLOW``, ``WALL_SLOTS_OVERFLOW``)."""
+    wall_rows: jax.Array
+    wall_idx: jax.Array
+    wall_capacity: int = jmd_dataclasses.static_field()
+    wall_occupancy: int = jmd_dataclasses.static_field()
+
+    @property
+    def did_buffer_overflow(self):
+        return self.error.code & (partition.PEC.NEIGHBOR_LIST_OVERFLOW | partition.PEC.CELL_LIST_OVERFLOW
+                                  | WALL_ROWS_OVERFLOW | WALL_SLOTS_OVERFLOW)
+
+
+def cell_neighbor_list(displacement, box, r_cutoff, skin, capacity_multiplier, custom_mask=None, wall_from=None,
+                       wall_rows=True):
     """Dense neighbour lists on jax-md's cell list, the same set and order as ``partition.neighbor_list``
     (format Dense, self excluded, ``custom_mask`` applied, pairs within ``r_cutoff + skin``; rebuilt when a
     particle moved more than skin/2 since the last build), with the compaction done by ``_compact_rows``.
@@ -122,7 +156,14 @@ def cell_neighbor_list(displacement, box, r_cutoff, skin, capacity_multiplier, c
     The candidates are the particles of the 3^dim cells around each particle's cell (cell side r_cutoff + skin,
     jax-md ``cell_list``), dropped where the squared distance is not below (r_cutoff + skin)^2, as in jax-md 0.2.29
     ``cell_list_candidate_fn``.  Overflow flags are jax-md's: ``NEIGHBOR_LIST_OVERFLOW`` when a row has more
-    neighbours than ``max_occupancy`` slots, ``CELL_LIST_OVERFLOW`` when a cell overflowed."""
+    neighbours than ``max_occupancy`` slots, ``CELL_LIST_OVERFLOW`` when a cell overflowed.
+
+    ``wall_from`` (particles >= wall_from are walls; ``custom_mask`` is then not used): a ``SplitNeighborList``.
+    Its fluid rows are the rows 0 .. wall_from - 1 of the list above with jax-md's wall mask (``_wall_mask``);
+    with ``wall_rows``, the wall particles named in some fluid row (those with fluid within r_cutoff + skin)
+    get rows holding their fluid neighbours only, in the order of those rows of the list above.  Each part is
+    sized at allocation from its own fullest row (and the wall-row count from the walls that see fluid), times
+    ``capacity_multiplier``."""
     # jax-md's arithmetic: the box in float32, cutoff = r_cutoff + skin and its square in the default float
     # (float64 under x64), weakly typed; numpy, since ``make`` may run under a trace
     box = np.asarray(box, dtype=np.float32)
@@ -133,44 +174,83 @@ def cell_neighbor_list(displacement, box, r_cutoff, skin, capacity_multiplier, c
     threshold_sq = np.float32((np.float32(skin) / np.float32(2)) ** 2)  # numpy: ``make`` may run under a trace
     metric_sq = partition._displacement_or_metric_to_metric_sq(displacement)
     cl_fn = partition.cell_list(box, cutoff_a, capacity_multiplier)
+    split = wall_from is not None
+    nf = wall_from
 
-    def candidates(position, cl):
+    def candidates(position, cl, rows=None):
+        """(rows, 27 cap) candidate ids of the particles ``rows`` (all: None; a static slice; or an id array,
+        N marking an unused row, whose candidates are all N)."""
         n, dim = position.shape
         cap = cl.id_buffer.shape[dim]
         buf_shape = cl.id_buffer.shape[:dim]
         cells_per_side = jnp.array(buf_shape[::-1], jnp.int32)
         shifts = partition._neighboring_cells_arr(dim)
-        shifted = jnp.mod(cl.particle_cell_id[:, None, :] + shifts[None, :, :], cells_per_side[None, None, :])
+        if rows is None:
+            own, pos_r, row_id = cl.particle_cell_id, position, jnp.arange(n, dtype=jnp.int32)
+        elif isinstance(rows, slice):
+            own, pos_r, row_id = cl.particle_cell_id[rows], position[rows], jnp.arange(n, dtype=jnp.int32)[rows]
+        else:
+            safe = jnp.minimum(rows, n - 1)
+            own, pos_r, row_id = cl.particle_cell_id[safe], position[safe], rows
+        m = pos_r.shape[0]
+        shifted = jnp.mod(own[:, None, :] + shifts[None, :, :], cells_per_side[None, None, :])
         mult = [1]
         for i in range(1, dim):
             mult.append(mult[-1] * buf_shape[dim - i])
         cell_1d = jnp.sum(shifted * jnp.array(mult, jnp.int32), axis=2).reshape(-1)
-        ids = cl.id_buffer.reshape((-1, cap))[cell_1d].reshape(n, -1)
-        nbr_pos = cl.position_buffer.reshape((-1, cap, dim))[cell_1d].reshape(n, -1, dim)
+        ids = cl.id_buffer.reshape((-1, cap))[cell_1d].reshape(m, -1)
+        nbr_pos = cl.position_buffer.reshape((-1, cap, dim))[cell_1d].reshape(m, -1, dim)
         d = space.map_bond(metric_sq)
-        pos_b = jnp.broadcast_to(position[:, None, :], nbr_pos.shape)
+        pos_b = jnp.broadcast_to(pos_r[:, None, :], nbr_pos.shape)
         d2 = d(pos_b.reshape(-1, dim), nbr_pos.reshape(-1, dim)).reshape(ids.shape)
         idx = jnp.where(d2 < cutoff_sq, ids, n)
-        idx = jnp.where(idx == jnp.arange(n, dtype=jnp.int32)[:, None], n, idx)
-        return idx if custom_mask is None else custom_mask(idx)
+        idx = jnp.where((idx == row_id[:, None]) | (row_id[:, None] >= n), n, idx)
+        return idx
 
-    def build(position, err, cl, max_occupancy, extra_capacity=0, like=None):
+    def sized(count, width, extra_capacity, limit):
+        """Host-side slot count of a part from its fullest row (allocation)."""
+        return max(0, min(int(int(count) * capacity_multiplier + extra_capacity), width, limit))
+
+    def build(position, err, cl, max_occupancy, extra_capacity=0, like=None, wall_capacity=None,
+              wall_occupancy=None):
         """The list from cell list ``cl``; its static functions are those of ``like`` (the list updated, as in
         jax-md: a list from another ``make`` of the same spec updates with the same pytree structure)."""
         n = position.shape[0]
         err = err.update(partition.PEC.CELL_LIST_OVERFLOW, cl.did_buffer_overflow)
-        cand = candidates(position, cl)
+        if split:
+            cand = candidates(position, cl, slice(0, nf))
+        else:
+            cand = candidates(position, cl)
+            cand = cand if custom_mask is None else custom_mask(cand)
         if max_occupancy is None:
-            occupancy = int(jnp.max(jnp.sum(cand < n, axis=1)))
-            max_occupancy = int(occupancy * capacity_multiplier + extra_capacity)
-            max_occupancy = min(max_occupancy, cand.shape[-1], n - 1)
+            occupancy = int(jnp.max(jnp.sum(cand < n, axis=1))) if cand.shape[0] else 0
+            max_occupancy = sized(occupancy, cand.shape[-1], extra_capacity, n - 1)
         idx, count = _compact_rows(cand, n, max_occupancy)
-        occupancy = jnp.max(count)
-        return partition.NeighborList(
-            idx, position,
-            err.update(partition.PEC.NEIGHBOR_LIST_OVERFLOW, occupancy > max_occupancy),
-            cl.cell_capacity, max_occupancy, partition.Dense, cutoff if like is None else like.cell_size,
-            cl_fn if like is None else like.cell_list_fn, update_fn if like is None else like.update_fn)
+        occupancy = jnp.max(count) if count.size else jnp.zeros((), jnp.int32)
+        err = err.update(partition.PEC.NEIGHBOR_LIST_OVERFLOW, occupancy > max_occupancy)
+        cell_size = cutoff if like is None else like.cell_size
+        cell_fn = cl_fn if like is None else like.cell_list_fn
+        upd = update_fn if like is None else like.update_fn
+        if not split:
+            return partition.NeighborList(idx, position, err, cl.cell_capacity, max_occupancy, partition.Dense,
+                                          cell_size, cell_fn, upd)
+        n_wall = n - nf
+        near = jnp.zeros((n + 1,), bool).at[idx].set(True)[nf:n] if wall_rows else jnp.zeros((n_wall,), bool)
+        n_near = jnp.sum(near, dtype=jnp.int32)
+        if wall_capacity is None:
+            wall_capacity = sized(n_near, n_wall, extra_capacity, n_wall) if wall_rows else 0
+        rows = jnp.nonzero(near, size=wall_capacity, fill_value=n_wall)[0].astype(jnp.int32) + nf
+        cand_w = candidates(position, cl, rows)
+        cand_w = jnp.where(cand_w < nf, cand_w, n)
+        if wall_occupancy is None:
+            occ_w = int(jnp.max(jnp.sum(cand_w < n, axis=1))) if wall_capacity else 0
+            wall_occupancy = sized(occ_w, cand_w.shape[-1], extra_capacity, nf)
+        idx_w, count_w = _compact_rows(cand_w, n, wall_occupancy)
+        occ_w = jnp.max(count_w) if count_w.size else jnp.zeros((), jnp.int32)
+        err = err.update(WALL_ROWS_OVERFLOW, n_near > wall_capacity)
+        err = err.update(WALL_SLOTS_OVERFLOW, occ_w > wall_occupancy)
+        return SplitNeighborList(idx, position, err, cl.cell_capacity, max_occupancy, partition.Dense, cell_size,
+                                 cell_fn, upd, rows, idx_w, wall_capacity, wall_occupancy)
 
     def allocate_fn(position, extra_capacity: int = 0):
         cl = cl_fn.allocate(position, extra_capacity=extra_capacity)
@@ -179,8 +259,9 @@ def cell_neighbor_list(displacement, box, r_cutoff, skin, capacity_multiplier, c
     def update_fn(position, nbrs):
         def rebuild(args):
             pos, err = args
+            walls = dict(wall_capacity=nbrs.wall_capacity, wall_occupancy=nbrs.wall_occupancy) if split else {}
             return build(pos, err, nbrs.cell_list_fn.update(pos, nbrs.cell_list_capacity), nbrs.max_occupancy,
-                         like=nbrs)
+                         like=nbrs, **walls)
         moved = jax.vmap(metric_sq)(position, nbrs.reference_position)
         return jax.lax.cond(jnp.any(moved > threshold_sq), rebuild, lambda _: nbrs, (position, nbrs.error))
 
@@ -201,18 +282,37 @@ def _wall_mask(wall_from):
     return mask
 
 
-def rebuild_with(fn, pos, template, spec: NeighborSpec, max_occupancy=None, cell_capacity=None):
+def capacities(nbrs) -> dict:
+    """The static capacities of a list (they fix the shapes of a compiled step): ``max_occupancy``,
+    ``cell_capacity`` and, for a ``SplitNeighborList``, ``wall_capacity`` and ``wall_occupancy``."""
+    out = dict(max_occupancy=int(nbrs.max_occupancy), cell_capacity=nbrs.cell_list_capacity)
+    if isinstance(nbrs, SplitNeighborList):
+        out.update(wall_capacity=int(nbrs.wall_capacity), wall_occupancy=int(nbrs.wall_occupancy))
+    return out
+
+
+def capacity_key(nbrs) -> tuple:
+    """``capacities`` as a hashable key (one compiled program per key)."""
+    return tuple(capacities(nbrs).values())
+
+
+def rebuild_with(fn, pos, template, spec: NeighborSpec, max_occupancy=None, cell_capacity=None, wall_capacity=None,
+                 wall_occupancy=None):
     """A full rebuild of ``template`` at ``pos`` with the given static capacities (forced past the skin test)."""
     occ = template.max_occupancy if max_occupancy is None else int(max_occupancy)
     n = pos.shape[0]
-    t = dataclasses.replace(
-        template,
-        idx=jnp.full((n, occ), n, jnp.int32),
+    repl = dict(
+        idx=jnp.full((template.idx.shape[0], occ), n, jnp.int32),
         max_occupancy=occ,
         cell_list_capacity=template.cell_list_capacity if cell_capacity is None else int(cell_capacity),
         reference_position=pos + jnp.asarray([0.5 * spec.box[0]] + [0.0] * (pos.shape[1] - 1), pos.dtype),
     )
-    return fn.update(pos, t)
+    if isinstance(template, SplitNeighborList):
+        wc = template.wall_capacity if wall_capacity is None else int(wall_capacity)
+        wo = template.wall_occupancy if wall_occupancy is None else int(wall_occupancy)
+        repl.update(wall_rows=jnp.full((wc,), n, jnp.int32), wall_idx=jnp.full((wc, wo), n, jnp.int32),
+                    wall_capacity=wc, wall_occupancy=wo)
+    return fn.update(pos, dataclasses.replace(template, **repl))
 
 
 def allocate(fn, pos, spec: NeighborSpec, extra_capacity: int = 0, capacity: int | None = None):
@@ -227,15 +327,39 @@ def overflowed(nbrs) -> bool:
     return bool(np.any(np.asarray(nbrs.did_buffer_overflow)))
 
 
-def grow(fn, pos, spec: NeighborSpec, old, factor: float = GROWTH):
-    """Re-allocate at ``pos`` with at least ``factor`` times the old capacity (geometric growth)."""
+def _grown(fresh: dict, old: dict, code: int, factor: float, n: int, n_fluid: int | None) -> dict:
+    """Capacities after an overflow with error bits ``code``: the fluid (or only) list and the cell list grow
+    to at least ``factor`` x their old capacity (or the fresh allocation's, if larger); a wall part grows
+    likewise when its own bit is set and keeps max(fresh, old) otherwise; with no bit set (room asked for up
+    front) every part grows."""
+    any_bit = bool(code & (int(partition.PEC.NEIGHBOR_LIST_OVERFLOW) | int(partition.PEC.CELL_LIST_OVERFLOW)
+                           | WALL_ROWS_OVERFLOW | WALL_SLOTS_OVERFLOW))
+    main = not any_bit or bool(code & (int(partition.PEC.NEIGHBOR_LIST_OVERFLOW)
+                                       | int(partition.PEC.CELL_LIST_OVERFLOW)))
+
+    def up(key, grow_it):
+        f, o = fresh[key], old[key]
+        if f is None or o is None:
+            return f
+        return max(f, int(np.ceil(factor * o))) if grow_it else max(f, o)
+
+    split = "wall_capacity" in fresh
+    out = dict(max_occupancy=up("max_occupancy", main or not split), cell_capacity=up("cell_capacity", main or not split))
+    if n > 1:
+        out["max_occupancy"] = min(out["max_occupancy"], n - 1)
+    if "wall_capacity" in fresh:
+        out["wall_capacity"] = min(up("wall_capacity", not any_bit or bool(code & WALL_ROWS_OVERFLOW)), n - n_fluid)
+        out["wall_occupancy"] = min(up("wall_occupancy", not any_bit or bool(code & WALL_SLOTS_OVERFLOW)), n_fluid)
+    return out
+
+
+def grow(fn, pos, spec: NeighborSpec, old, factor: float = GROWTH, code: int | None = None):
+    """Re-allocate at ``pos`` with at least ``factor`` times the old capacity (geometric growth); for a
+    ``SplitNeighborList`` only the parts whose overflow bit ``code`` (default: ``old``'s) names (``_grown``)."""
     fresh = fn.allocate(pos)
-    occ = max(fresh.max_occupancy, int(np.ceil(factor * old.max_occupancy)))
-    cell = fresh.cell_list_capacity
-    if cell is not None and old.cell_list_capacity is not None:
-        cell = max(cell, int(np.ceil(factor * old.cell_list_capacity)))
-    occ = min(occ, pos.shape[0] - 1) if pos.shape[0] > 1 else occ
-    return rebuild_with(fn, pos, fresh, spec, max_occupancy=occ, cell_capacity=cell)
+    code = int(np.bitwise_or.reduce(np.ravel(np.asarray(old.error.code)))) if code is None else int(code)
+    caps = _grown(capacities(fresh), capacities(old), code, factor, pos.shape[0], spec.wall_from)
+    return rebuild_with(fn, pos, fresh, spec, **caps)
 
 
 def _same_start(pos_batch):
@@ -252,6 +376,16 @@ def _stack_members(members: dict, first):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[members[a] for a in first])
 
 
+def worst_capacities(lists) -> dict:
+    """The largest of each static capacity over ``lists`` (``capacities``; a cell capacity of None stays None)."""
+    caps = [capacities(x) for x in lists]
+    out = {}
+    for key in caps[0]:
+        vals = [c[key] for c in caps if c[key] is not None]
+        out[key] = max(vals) if vals else None
+    return out
+
+
 def allocate_batch(fn, pos_batch, spec: NeighborSpec, extra_capacity: int = 0, capacity: int | None = None):
     """One neighbour list per batch member, all with the worst-case capacities (or ``capacity`` slots per
     particle), stacked along axis 0."""
@@ -259,24 +393,23 @@ def allocate_batch(fn, pos_batch, spec: NeighborSpec, extra_capacity: int = 0, c
     first = _same_start(pos_batch)
     uniq = sorted(set(first))
     singles = {b: fn.allocate(pos_batch[b], extra_capacity=extra_capacity) for b in uniq}
-    occ = max(s.max_occupancy for s in singles.values()) if capacity is None else int(capacity)
-    cells = [s.cell_list_capacity for s in singles.values() if s.cell_list_capacity is not None]
-    cell = max(cells) if cells else None
-    members = {b: rebuild_with(fn, pos_batch[b], singles[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)
-               for b in uniq}
+    caps = worst_capacities(singles.values())
+    if capacity is not None:
+        caps["max_occupancy"] = int(capacity)
+    members = {b: rebuild_with(fn, pos_batch[b], singles[uniq[0]], spec, **caps) for b in uniq}
     return _stack_members(members, first)
 
 
 def grow_batch(fn, pos_batch, spec: NeighborSpec, old, factor: float = GROWTH):
-    """``grow`` for every member of a stacked batch, then all rebuilt with the worst-case capacities."""
+    """``grow`` for every member of a stacked batch (the parts named by any member's overflow bits), then all
+    rebuilt with the worst-case capacities."""
     first = _same_start(pos_batch)
     uniq = sorted(set(first))
-    members = {b: grow(fn, pos_batch[b], spec, jax.tree_util.tree_map(lambda x: x[b], old), factor) for b in uniq}
-    occ = max(m.max_occupancy for m in members.values())
-    cells = [m.cell_list_capacity for m in members.values() if m.cell_list_capacity is not None]
-    cell = max(cells) if cells else None
-    members = {b: rebuild_with(fn, pos_batch[b], members[uniq[0]], spec, max_occupancy=occ, cell_capacity=cell)
+    code = int(np.bitwise_or.reduce(np.ravel(np.asarray(old.error.code))))
+    members = {b: grow(fn, pos_batch[b], spec, jax.tree_util.tree_map(lambda x: x[b], old), factor, code=code)
                for b in uniq}
+    caps = worst_capacities(members.values())
+    members = {b: rebuild_with(fn, pos_batch[b], members[uniq[0]], spec, **caps) for b in uniq}
     return _stack_members(members, first)
 
 

@@ -37,6 +37,18 @@ def neighbor_pairs(displacement: Callable, pos: jax.Array, idx: jax.Array, rows:
     return Pairs(idx, mask, jnp.where(mask[..., None], dr, 0.0), r)
 
 
+def row_pairs(displacement: Callable, pos: jax.Array, rows: jax.Array, idx: jax.Array) -> Pairs:
+    """Pair geometry of the lists ``idx`` (M, K) of the particles ``rows`` (M,) (particle ids, N marking an
+    unused row, whose entries are all N): ``neighbor_pairs`` for rows given by id."""
+    n = pos.shape[0]
+    pos_j = _take(pos, idx)
+    dr = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(pos[jnp.minimum(rows, n - 1)], pos_j).astype(pos.dtype)
+    r2 = jnp.sum(dr * dr, axis=-1)
+    mask = (idx < n) & (r2 > 0.0)
+    r = jnp.sqrt(jnp.where(mask, r2, 1.0))
+    return Pairs(idx, mask, jnp.where(mask[..., None], dr, 0.0), r)
+
+
 def materialize(x):
     """``x``, computed into memory before it is used.  XLA on CPU fuses an elementwise producer into the operand
     of a gather and evaluates it once per gathered element: a Tait pressure, gathered for 45 neighbour slots,

@@ -167,14 +167,14 @@ def agree_capacity(fn, pos_local, spec, nbrs_local):
     # call jax.distributed.initialize before that (this module is imported before the initialisation)
     from jaxsph import neighbors as nb
 
-    cell = nbrs_local.cell_list_capacity
-    mine = np.asarray([nbrs_local.max_occupancy, -1 if cell is None else cell], np.int64)
-    occ, cell_all = (int(v) for v in np.max(np.asarray(multihost_utils.process_allgather(mine)).reshape(-1, 2), 0))
-    if occ == nbrs_local.max_occupancy and cell_all == mine[1]:
+    caps = nb.capacities(nbrs_local)
+    mine = np.asarray([-1 if v is None else v for v in caps.values()], np.int64)
+    every = np.max(np.asarray(multihost_utils.process_allgather(mine)).reshape(-1, len(mine)), 0)
+    if np.array_equal(every, mine):
         return nbrs_local
+    agreed = {k: (None if v < 0 else int(v)) for k, v in zip(caps, every)}
     one = jax.tree_util.tree_map(lambda x: x[0], nbrs_local)
-    members = [nb.rebuild_with(fn, pos_local[b], one, spec, max_occupancy=occ,
-                                cell_capacity=None if cell_all < 0 else cell_all) for b in range(pos_local.shape[0])]
+    members = [nb.rebuild_with(fn, pos_local[b], one, spec, **agreed) for b in range(pos_local.shape[0])]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members)
 
 

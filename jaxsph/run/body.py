@@ -29,7 +29,7 @@ class Carry(NamedTuple):
 
 def compact_ok(nbrs) -> bool:
     """Neighbour ids (and the padding id N) fit in int16."""
-    return nbrs.idx.shape[0] < 32767
+    return nbrs.reference_position.shape[-2] < 32767
 
 
 def pack(nbrs):

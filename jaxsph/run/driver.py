@@ -140,7 +140,7 @@ def simulate(setup, *, observe: Optional[Callable] = None, frames: Optional[Fram
     compiled = {}
 
     def get_compiled(carry):
-        key = (carry.nbrs.max_occupancy, carry.nbrs.cell_list_capacity)
+        key = nb.capacity_key(carry.nbrs)
         nonlocal compile_time
         if key not in compiled:
             t0 = time.perf_counter()
@@ -259,6 +259,9 @@ def _save_restart(path, carry: Carry, obs_chunks, regrows):
                  "nbrs.error": carry.nbrs.error.code, "nbrs.max_occupancy": carry.nbrs.max_occupancy,
                  "nbrs.cell_list_capacity": -1 if carry.nbrs.cell_list_capacity is None
                  else carry.nbrs.cell_list_capacity, "regrows": regrows})
+    if isinstance(carry.nbrs, nb.SplitNeighborList):
+        data.update({"nbrs.wall_rows": carry.nbrs.wall_rows, "nbrs.wall_idx": carry.nbrs.wall_idx,
+                     "nbrs.wall_capacity": carry.nbrs.wall_capacity, "nbrs.wall_occupancy": carry.nbrs.wall_occupancy})
     if obs_chunks:
         obs = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *obs_chunks)
         data.update({f"obs.{k}": v for k, v in (obs.items() if isinstance(obs, dict) else [])})
@@ -283,11 +286,19 @@ def _load_restart(path, template: Carry, fn, spec):
                         for k in st._fields})
     health = Health(*(jnp.asarray(z[f"health.{k}"]) for k in Health._fields))
     cell = int(z["nbrs.cell_list_capacity"])
+    split = isinstance(template.nbrs, nb.SplitNeighborList)
+    if split != ("nbrs.wall_rows" in z):
+        raise ConfigError(f"restart file {path}: its neighbour list {'lacks' if split else 'has'} the wall rows of "
+                          "this run's list (a file of another run)")
+    walls = dict(wall_capacity=int(z["nbrs.wall_capacity"]), wall_occupancy=int(z["nbrs.wall_occupancy"])) \
+        if split else {}
     nbrs = nb.rebuild_with(fn, state.pos, template.nbrs, spec, max_occupancy=int(z["nbrs.max_occupancy"]),
-                           cell_capacity=None if cell < 0 else cell)
+                           cell_capacity=None if cell < 0 else cell, **walls)
+    stored = dict(wall_rows=jnp.asarray(z["nbrs.wall_rows"]), wall_idx=jnp.asarray(z["nbrs.wall_idx"])) \
+        if split else {}
     nbrs = dataclasses.replace(nbrs, idx=jnp.asarray(z["nbrs.idx"]),
                                reference_position=jnp.asarray(z["nbrs.reference_position"], state.pos.dtype),
-                               error=PartitionError(jnp.asarray(z["nbrs.error"])))
+                               error=PartitionError(jnp.asarray(z["nbrs.error"])), **stored)
     obs = {k[4:]: z[k] for k in z if k.startswith("obs.")}
     carry = Carry(state, nbrs, health, jnp.asarray(z["k"]), jnp.zeros((), bool))
     return carry, ([obs] if obs else []), int(z["regrows"])

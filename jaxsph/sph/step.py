@@ -19,8 +19,8 @@ from jax_md import space
 from jaxsph import eos
 from jaxsph.flags import Flag, combine
 from jaxsph.kernels import get_kernel
-from jaxsph.neighbors import NeighborSpec, displacement_fn
-from jaxsph.pairs import gather_j, neighbor_pairs, neighbor_sum, neighbor_sums
+from jaxsph.neighbors import NeighborSpec, SplitNeighborList, displacement_fn
+from jaxsph.pairs import gather_j, neighbor_pairs, neighbor_sum, neighbor_sums, row_pairs
 from jaxsph.sph import bodies, density, energy, momentum, renormalised_diffusion, shifting, viscosity, walls, xsph
 from jaxsph.sph.physics import Physics
 from jaxsph.sph.state import Consts, State
@@ -64,7 +64,7 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
     _, shift = space.periodic(jnp.asarray(spec.box)) if spec.periodic else space.free()
     split = n_fluid is not None
     if split:
-        spec = dataclasses.replace(spec, wall_from=int(n_fluid))
+        spec = dataclasses.replace(spec, wall_from=int(n_fluid), wall_rows=ph.wall == "dummy")
     F = slice(0, n_fluid) if split else slice(None)  # rows that carry fluid terms
     W = slice(n_fluid, None) if split else slice(None)  # rows that carry wall terms
 
@@ -104,13 +104,21 @@ def make_model(physics: Physics, spec: NeighborSpec, outside: Optional[Callable]
         vv_j = v_j
         if ph.wall == "dummy":
             _traced("dummy_wall")
-            if split:
+            narrow = isinstance(nbrs, SplitNeighborList)  # the wall rows that see fluid, with their own list
+            if narrow:
+                wp = row_pairs(disp, state.pos, nbrs.wall_rows, nbrs.wall_idx)
+            elif split:
                 wp = neighbor_pairs(disp, state.pos, nbrs.idx, W)
+            if split:
                 wf_j, w_w = gather_j(fluid, wp), kern.w(wp.r, h, dim)
                 pw_j, rw_j, vw_j = gather_j((prs, rho, vel), wp)
             else:
                 wp, wf_j, w_w, pw_j, rw_j, vw_j = pairs, fluid_j, w, p_j, rho_j, v_j
             sums = tuple(neighbor_sum(a, wp.mask) for a in walls.extrapolation_pair(wp.dr, w_w, pw_j, rw_j, vw_j, wf_j))
+            if narrow:  # on every wall particle: zero for those without a row (no fluid within the cutoff)
+                n_wall = fluid.shape[0] - n_fluid
+                sums = tuple(jnp.zeros((n_wall,) + a.shape[1:], a.dtype).at[nbrs.wall_rows - n_fluid].set(a, mode="drop")
+                             for a in sums)
             pw, vw = walls.dummy_wall_values(sums, p)
             if bm is not None:
                 _traced("bodies")
