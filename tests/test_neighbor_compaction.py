@@ -1,6 +1,7 @@
 """The 3-D cell-list neighbour lists of ``jaxsph.neighbors.make`` against jax-md's ``partition.neighbor_list``
 (Dense): the same array (set and order per row, so every SPH sum is bit-identical), the same overflow flags;
-2-D scenes get jax-md's list itself; the bit compaction against a plain per-row reference."""
+2-D scenes get jax-md's list itself; the bit compaction against a plain per-row reference; in 3-D the split list
+(fluid rows, narrow wall rows) against jax-md's rows and the step's rates with every row at the full width."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,21 +24,94 @@ def _check(setup):
     ref, ours = _jaxmd(spec), nb.make(spec)
     a, b = ref.allocate(pos), ours.allocate(pos)
     assert (a.max_occupancy, a.cell_list_capacity) == (b.max_occupancy, b.cell_list_capacity)
-    np.testing.assert_array_equal(np.asarray(a.idx), np.asarray(b.idx))
+    _same_rows(a, b, spec)
     moved = pos + 0.3 * spec.skin * jax.random.normal(jax.random.PRNGKey(0), pos.shape, pos.dtype)
-    xa, xb = nb.rebuild_with(ref, moved, a, spec), jax.jit(lambda p, n: nb.rebuild_with(ours, p, n, spec))(moved, b)
-    np.testing.assert_array_equal(np.asarray(xa.idx), np.asarray(xb.idx))
-    assert int(xa.error.code) == int(xb.error.code)
+    rebuild = jax.jit(lambda p, n: nb.rebuild_with(ours, p, n, spec))
+    xa, xb = nb.rebuild_with(ref, moved, a, spec), rebuild(moved, b)
+    # the moved walls' fullest row against the wall slots sized at the start: flagged exactly when it is over
+    n, nf = pos.shape[0], spec.wall_from
+    over = int(np.max(np.sum(np.asarray(xa.idx)[nf:] < n, axis=1))) > b.wall_occupancy
+    assert int(xb.error.code) == (nb.WALL_SLOTS_OVERFLOW if over else 0) and int(xa.error.code) == 0
+    roomy = nb.rebuild_with(ours, pos, b, spec, wall_occupancy=b.max_occupancy)
+    _same_rows(xa, rebuild(moved, roomy), spec)
     # update below the skin keeps the list; past it rebuilds to the same array as jax-md
-    ua, ub = ref.update(moved, a), ours.update(moved, b)
-    np.testing.assert_array_equal(np.asarray(ua.idx), np.asarray(ub.idx))
+    ua, ub = ref.update(moved, a), jax.jit(ours.update)(moved, roomy)
+    _same_rows(ua, ub, spec)
     # overflow: exact fit does not fire, one slot fewer does (the fullest row lost a neighbour)
     full = int(np.max(np.sum(np.asarray(a.idx) < pos.shape[0], axis=1)))
     assert not nb.overflowed(nb.allocate(ours, pos, spec, capacity=full))
     small = nb.allocate(ours, pos, spec, capacity=full - 1)
     assert nb.overflowed(small)
-    np.testing.assert_array_equal(np.asarray(small.idx),
-                                  np.asarray(nb.allocate(ref, pos, spec, capacity=full - 1).idx))
+    np.testing.assert_array_equal(np.asarray(nb.allocate(ref, pos, spec, capacity=full - 1).idx)[:nf],
+                                  np.asarray(small.idx))
+
+
+def _same_rows(a, b, spec):
+    """``b`` (a ``SplitNeighborList``) holds the rows of jax-md's list ``a``: its fluid rows bit for bit, and a
+    row for exactly the wall particles whose row in ``a`` is not empty, in increasing order, with that row's
+    entries in its order."""
+    n, nf = a.idx.shape[0], spec.wall_from
+    A = np.asarray(a.idx)
+    np.testing.assert_array_equal(A[:nf], np.asarray(b.idx))
+    rows, W = np.asarray(b.wall_rows), np.asarray(b.wall_idx)
+    np.testing.assert_array_equal(rows[rows < n], nf + np.nonzero(np.any(A[nf:] < n, axis=1))[0])
+    assert np.all(W[rows == n] == n)
+    for r, w in zip(rows[rows < n], W[rows < n]):
+        kept = A[r][A[r] < n]
+        np.testing.assert_array_equal(w[:kept.size], kept)
+        assert np.all(w[kept.size:] == n) and np.all(kept < nf)
+
+
+def test_wall_rows_overflow_and_grow():
+    """Each part of the split list is sized from its own fullest row; one row or one slot too few sets that
+    part's bit (nothing dropped silently), and ``grow`` grows the flagged part x GROWTH, keeping the others."""
+    s = s2.build(override(s2.Spheric2Config(), {"dp": 0.15}))
+    spec, pos = s.model.spec, s.state0.pos
+    fn = nb.make(spec)
+    b = fn.allocate(pos)
+    n = pos.shape[0]
+    used = int(np.sum(np.asarray(b.wall_rows) < n))
+    fullest = int(np.max(np.sum(np.asarray(b.wall_idx) < n, axis=1)))
+    assert b.wall_capacity == int(used * spec.capacity_multiplier) and b.wall_occupancy == int(fullest * 1.25)
+    assert fullest < b.max_occupancy / 2  # wall rows see fluid on one side only
+    assert not nb.overflowed(nb.rebuild_with(fn, pos, b, spec, wall_capacity=used, wall_occupancy=fullest))
+    short = nb.rebuild_with(fn, pos, b, spec, wall_occupancy=fullest - 1)
+    assert int(short.error.code) == nb.WALL_SLOTS_OVERFLOW and nb.overflowed(short)
+    short = nb.rebuild_with(fn, pos, b, spec, wall_capacity=used - 1)
+    assert int(short.error.code) == nb.WALL_ROWS_OVERFLOW and nb.overflowed(short)
+    grown = nb.capacities(nb.grow(fn, pos, spec, short))
+    assert grown == dict(nb.capacities(b), wall_capacity=max(b.wall_capacity, int(np.ceil(nb.GROWTH * (used - 1)))))
+    # the rule on the capacities alone: each bit grows its own part; no bit (room asked for) grows all
+    old = dict(max_occupancy=100, cell_capacity=40, wall_capacity=50, wall_occupancy=30)
+    fresh = dict(max_occupancy=90, cell_capacity=41, wall_capacity=40, wall_occupancy=31)
+    g = lambda code: nb._grown(fresh, old, code, 1.5, 10_000, 5_000)
+    assert g(nb.WALL_SLOTS_OVERFLOW) == dict(max_occupancy=100, cell_capacity=41, wall_capacity=50, wall_occupancy=45)
+    assert g(1) == dict(max_occupancy=150, cell_capacity=60, wall_capacity=50, wall_occupancy=31)
+    assert g(0) == dict(max_occupancy=150, cell_capacity=60, wall_capacity=75, wall_occupancy=45)
+
+
+def test_split_list_gives_the_full_width_rates():
+    """The step's rates (accelerations, density rates, pressures of fluid and dummy walls) with the split list
+    equal those with every wall row at the full width (the list of ``cell_neighbor_list`` with jax-md's wall
+    mask) to float32 round-off, at a state moved off the lattice."""
+    s = s2.build(override(s2.Spheric2Config(), {"dp": 0.15}))
+    spec, m = s.model.spec, s.model
+    pos = s.state0.pos + 0.2 * spec.skin * jax.random.normal(jax.random.PRNGKey(1), s.state0.pos.shape)
+    fluid = np.asarray(s.consts.is_fluid)
+    pos = jnp.where(fluid[:, None], pos, s.state0.pos)
+    vel = jnp.where(fluid[:, None], jax.random.normal(jax.random.PRNGKey(2), pos.shape), 0.0)
+    st = s.state0._replace(pos=pos, vel=vel)
+    full = nb.cell_neighbor_list(nb.displacement_fn(spec), np.asarray(spec.box), spec.cutoff, spec.skin,
+                                 spec.capacity_multiplier, nb._wall_mask(spec.wall_from))
+    split = nb.make(spec).allocate(pos)
+    assert isinstance(split, nb.SplitNeighborList) and split.idx.shape[0] == spec.wall_from
+    rates = jax.jit(lambda n_: m.rates(st, n_, s.params, s.consts))
+    ra, rb = rates(full.allocate(pos)), rates(split)
+    for x, y in zip(ra, rb):
+        x, y = np.asarray(x), np.asarray(y)
+        np.testing.assert_allclose(y, x, rtol=0, atol=2e-6 * np.max(np.abs(x)))
+    p_wall = np.asarray(ra[2])[~fluid]
+    assert np.sum(p_wall != float(s.params.p_atm)) > 300  # the wall pressures compared are extrapolated ones
 
 
 def test_2d_lists_are_jax_mds():
