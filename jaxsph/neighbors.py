@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -98,6 +99,7 @@ def _nth_set_bit(x, r):
     return pos
 
 
+@partial(jax.jit, static_argnums=(1, 2))
 def _compact_rows(idx, n, width=None):
     """Stable per-row compaction of a candidate array: the entries ``< n`` of each row in their order, in
     ``width`` columns (default all K), then ``n``; returns (compacted (rows, width), count per row).
@@ -207,6 +209,25 @@ def cell_neighbor_list(displacement, box, r_cutoff, skin, capacity_multiplier, c
         idx = jnp.where((idx == row_id[:, None]) | (row_id[:, None] >= n), n, idx)
         return idx
 
+    # jitted (one program each, also when the list is allocated on the host, op by op otherwise)
+    all_candidates = jax.jit(lambda position, cl: candidates(position, cl))
+    fluid_candidates = jax.jit(lambda position, cl: candidates(position, cl, slice(0, nf)))
+
+    def near(idx, n):
+        """(n - nf,) bool: the walls named in the fluid rows ``idx``."""
+        return jnp.zeros((n + 1,), bool).at[idx].set(True)[nf:n]
+
+    near_count = jax.jit(lambda idx, n: jnp.sum(near(idx, n), dtype=jnp.int32), static_argnums=1)
+
+    @partial(jax.jit, static_argnums=2)
+    def wall_candidates(position, idx, size, cl):
+        """(rows, their candidates that are fluid, number of walls named in ``idx``) for ``size`` rows."""
+        n = position.shape[0]
+        seen = near(idx, n)
+        rows = jnp.nonzero(seen, size=size, fill_value=n - nf)[0].astype(jnp.int32) + nf
+        cand = candidates(position, cl, rows)
+        return rows, jnp.where(cand < nf, cand, n), jnp.sum(seen, dtype=jnp.int32)
+
     def sized(count, width, extra_capacity, limit):
         """Host-side slot count of a part from its fullest row (allocation)."""
         return max(0, min(int(int(count) * capacity_multiplier + extra_capacity), width, limit))
@@ -218,9 +239,9 @@ def cell_neighbor_list(displacement, box, r_cutoff, skin, capacity_multiplier, c
         n = position.shape[0]
         err = err.update(partition.PEC.CELL_LIST_OVERFLOW, cl.did_buffer_overflow)
         if split:
-            cand = candidates(position, cl, slice(0, nf))
+            cand = fluid_candidates(position, cl)
         else:
-            cand = candidates(position, cl)
+            cand = all_candidates(position, cl)
             cand = cand if custom_mask is None else custom_mask(cand)
         if max_occupancy is None:
             occupancy = int(jnp.max(jnp.sum(cand < n, axis=1))) if cand.shape[0] else 0
@@ -235,18 +256,19 @@ def cell_neighbor_list(displacement, box, r_cutoff, skin, capacity_multiplier, c
             return partition.NeighborList(idx, position, err, cl.cell_capacity, max_occupancy, partition.Dense,
                                           cell_size, cell_fn, upd)
         n_wall = n - nf
-        near = jnp.zeros((n + 1,), bool).at[idx].set(True)[nf:n] if wall_rows else jnp.zeros((n_wall,), bool)
-        n_near = jnp.sum(near, dtype=jnp.int32)
         if wall_capacity is None:
-            wall_capacity = sized(n_near, n_wall, extra_capacity, n_wall) if wall_rows else 0
-        rows = jnp.nonzero(near, size=wall_capacity, fill_value=n_wall)[0].astype(jnp.int32) + nf
-        cand_w = candidates(position, cl, rows)
-        cand_w = jnp.where(cand_w < nf, cand_w, n)
-        if wall_occupancy is None:
-            occ_w = int(jnp.max(jnp.sum(cand_w < n, axis=1))) if wall_capacity else 0
-            wall_occupancy = sized(occ_w, cand_w.shape[-1], extra_capacity, nf)
-        idx_w, count_w = _compact_rows(cand_w, n, wall_occupancy)
-        occ_w = jnp.max(count_w) if count_w.size else jnp.zeros((), jnp.int32)
+            wall_capacity = sized(near_count(idx, n), n_wall, extra_capacity, n_wall) if wall_rows else 0
+        if wall_capacity == 0:  # no wall rows (none asked for, or no wall sees fluid)
+            wall_occupancy = 0 if wall_occupancy is None else wall_occupancy
+            rows, idx_w = jnp.zeros((0,), jnp.int32), jnp.zeros((0, wall_occupancy), jnp.int32)
+            occ_w = jnp.zeros((), jnp.int32)
+            n_near = near_count(idx, n) if wall_rows else jnp.zeros((), jnp.int32)
+        else:
+            rows, cand_w, n_near = wall_candidates(position, idx, wall_capacity, cl)
+            if wall_occupancy is None:
+                wall_occupancy = sized(jnp.max(jnp.sum(cand_w < n, axis=1)), cand_w.shape[-1], extra_capacity, nf)
+            idx_w, count_w = _compact_rows(cand_w, n, wall_occupancy)
+            occ_w = jnp.max(count_w)
         err = err.update(WALL_ROWS_OVERFLOW, n_near > wall_capacity)
         err = err.update(WALL_SLOTS_OVERFLOW, occ_w > wall_occupancy)
         return SplitNeighborList(idx, position, err, cl.cell_capacity, max_occupancy, partition.Dense, cell_size,
@@ -337,19 +359,22 @@ def _grown(fresh: dict, old: dict, code: int, factor: float, n: int, n_fluid: in
     main = not any_bit or bool(code & (int(partition.PEC.NEIGHBOR_LIST_OVERFLOW)
                                        | int(partition.PEC.CELL_LIST_OVERFLOW)))
 
-    def up(key, grow_it):
+    def up(key, grow_it, at_least_one=False):
         f, o = fresh[key], old[key]
         if f is None or o is None:
             return f
-        return max(f, int(np.ceil(factor * o))) if grow_it else max(f, o)
+        return max(f, int(np.ceil(factor * o)), o + at_least_one) if grow_it else max(f, o)
 
     split = "wall_capacity" in fresh
     out = dict(max_occupancy=up("max_occupancy", main or not split), cell_capacity=up("cell_capacity", main or not split))
     if n > 1:
         out["max_occupancy"] = min(out["max_occupancy"], n - 1)
     if "wall_capacity" in fresh:
-        out["wall_capacity"] = min(up("wall_capacity", not any_bit or bool(code & WALL_ROWS_OVERFLOW)), n - n_fluid)
-        out["wall_occupancy"] = min(up("wall_occupancy", not any_bit or bool(code & WALL_SLOTS_OVERFLOW)), n_fluid)
+        # a wall part sized 0 at the allocation (no wall saw fluid) grows by one at least
+        out["wall_capacity"] = min(up("wall_capacity", not any_bit or bool(code & WALL_ROWS_OVERFLOW), True),
+                                   n - n_fluid)
+        out["wall_occupancy"] = min(up("wall_occupancy", not any_bit or bool(code & WALL_SLOTS_OVERFLOW), True),
+                                    n_fluid)
     return out
 
 

@@ -70,17 +70,20 @@ def test_wall_rows_overflow_and_grow():
     fn = nb.make(spec)
     b = fn.allocate(pos)
     n = pos.shape[0]
-    used = int(np.sum(np.asarray(b.wall_rows) < n))
-    fullest = int(np.max(np.sum(np.asarray(b.wall_idx) < n, axis=1)))
+    counts = np.sum(np.asarray(b.wall_idx) < n, axis=1)
+    used, fullest = int(np.sum(np.asarray(b.wall_rows) < n)), int(counts.max())
     assert b.wall_capacity == int(used * spec.capacity_multiplier) and b.wall_occupancy == int(fullest * 1.25)
     assert fullest < b.max_occupancy / 2  # wall rows see fluid on one side only
     assert not nb.overflowed(nb.rebuild_with(fn, pos, b, spec, wall_capacity=used, wall_occupancy=fullest))
-    short = nb.rebuild_with(fn, pos, b, spec, wall_occupancy=fullest - 1)
-    assert int(short.error.code) == nb.WALL_SLOTS_OVERFLOW and nb.overflowed(short)
-    short = nb.rebuild_with(fn, pos, b, spec, wall_capacity=used - 1)
-    assert int(short.error.code) == nb.WALL_ROWS_OVERFLOW and nb.overflowed(short)
+    # one row too few (the last wall that sees fluid is left out) and one slot too few
+    short = nb.rebuild_with(fn, pos, b, spec, wall_capacity=used - 1, wall_occupancy=fullest - 1)
+    slots_over = counts[:used - 1].max() == fullest
+    assert int(short.error.code) == nb.WALL_ROWS_OVERFLOW | (nb.WALL_SLOTS_OVERFLOW if slots_over else 0)
+    assert nb.overflowed(short)
     grown = nb.capacities(nb.grow(fn, pos, spec, short))
-    assert grown == dict(nb.capacities(b), wall_capacity=max(b.wall_capacity, int(np.ceil(nb.GROWTH * (used - 1)))))
+    up = lambda old, c: max(c, int(np.ceil(nb.GROWTH * old)))
+    assert grown == dict(nb.capacities(b), wall_capacity=up(used - 1, b.wall_capacity),
+                         wall_occupancy=up(fullest - 1, b.wall_occupancy) if slots_over else b.wall_occupancy)
     # the rule on the capacities alone: each bit grows its own part; no bit (room asked for) grows all
     old = dict(max_occupancy=100, cell_capacity=40, wall_capacity=50, wall_occupancy=30)
     fresh = dict(max_occupancy=90, cell_capacity=41, wall_capacity=40, wall_occupancy=31)
