@@ -151,14 +151,16 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "studies/results/sph3d_speed.json"))
     a = ap.parse_args()
-    rows = [one(dp, a.steps, a.equal_steps if dp >= 0.03 else 0, a.warm_time, a.repeats) for dp in a.dp]
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
-    write_json(a.out, dict(
-        command="PYTHONPATH=. .venv/bin/python studies/sph3d_speed.py " + " ".join(sys.argv[1:]),
-        date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), commit=commit,
-        cpu=cpu_model(), note="machine shared with other jobs; A = every row at the full width, B = split list",
-        jax=jax.__version__, dtype="float32", rows=rows))
+    rows = []
+    for dp in a.dp:  # the file is written after each spacing
+        rows.append(one(dp, a.steps, a.equal_steps if dp >= 0.03 else 0, a.warm_time, a.repeats))
+        write_json(a.out, dict(
+            command="PYTHONPATH=. .venv/bin/python studies/sph3d_speed.py " + " ".join(sys.argv[1:]),
+            date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), commit=commit,
+            cpu=cpu_model(), note="machine shared with other jobs; A = every row at the full width, B = split list",
+            jax=jax.__version__, dtype="float32", rows=rows))
 
 
 if __name__ == "__main__":

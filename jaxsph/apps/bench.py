@@ -137,8 +137,9 @@ def bench_spheric2(dp=0.045, steps=40, dtype="float32", warm_time=0.1):
     (neighbour update + step, as ``rollout``).
     ``step_ms``: wall time per step, rebuilds included; ``rebuild_ms``: one forced full rebuild (median of 3);
     ``rebuilds_per_100_steps``: rebuilds in the run (skin test of jax-md) x 100 / steps.  dp 0.045 m gives
-    27 024 particles, 0.03 m 66 808; on a 23 GB machine dp 0.026 m (~100 k) is refused by the particle budget
-    (``geometry.check_particle_budget`` on the tank's solid wall block before it is hollowed)."""
+    27 024 particles, 0.03 m 66 808, 0.025 m 104 326.  The list is the split one (``neighbors.SplitNeighborList``:
+    fluid rows, and narrow rows for the wall particles that see fluid); a chunk that overflows it is re-run
+    with the list grown (``neighbors.grow``)."""
     s = spheric2.build(override(spheric2.Spheric2Config(), {"dp": dp}))
     spec, model = s.model.spec, s.model
     dt_ = jnp.dtype(dtype)
@@ -156,16 +157,18 @@ def bench_spheric2(dp=0.045, steps=40, dtype="float32", warm_time=0.1):
             return (model.step(stc, n1, p, s.consts), n1, k), None
         return lax.scan(body, (st0, n0, jnp.zeros((), jnp.int32)), None, length=steps)[0]
 
+    f = jax.jit(run)
     t0 = time.perf_counter()
-    f = jax.jit(run).lower(st, nbrs).compile()
+    f.lower(st, nbrs).compile()
     compile_s = time.perf_counter() - t0
     n_warm = max(1, int(np.ceil(warm_time / float(p.dt) / steps)))
-    for _ in range(n_warm):
-        st, nbrs, _ = f(st, nbrs)
-    if nb.overflowed(nbrs):
-        nbrs = nb.grow(fn, st.pos, spec, nbrs)
-        f = jax.jit(run).lower(st, nbrs).compile()
-    jax.block_until_ready(f(st, nbrs))
+    for k in range(n_warm + 1):  # the warm-up chunks, then the chunk timed
+        out = f(st, nbrs)
+        while nb.overflowed(out[1]):
+            nbrs = nb.grow(fn, st.pos, spec, out[1])
+            out = f(st, nbrs)
+        if k < n_warm:
+            st, nbrs = out[0], out[1]
     t0 = time.perf_counter()
     _, nb_out, rebuilds = jax.block_until_ready(f(st, nbrs))
     wall = time.perf_counter() - t0
@@ -181,6 +184,7 @@ def bench_spheric2(dp=0.045, steps=40, dtype="float32", warm_time=0.1):
                 particle_steps_per_s=n * steps / wall, step_ms=1e3 * wall / steps,
                 rebuild_ms=1e3 * float(np.median(ts)), rebuilds_per_100_steps=100.0 * int(rebuilds) / steps,
                 compile_time_s=compile_s, neighbor_capacity=int(nbrs.max_occupancy),
+                neighbor_capacities=nb.capacities(nbrs),
                 overflow=bool(np.any(np.asarray(nb_out.did_buffer_overflow))), dtype=dtype, peak_rss_mb=peak_rss_mb())
 
 
@@ -250,7 +254,7 @@ def bench(overrides=None, quick=False):
     out["dem_2d"] = [bench_dem(n, friction=False, dim=2) for n in sizes] + [bench_dem(10_000, friction=True, dim=2)]
     if not quick:
         out["dem_3d"] = [bench_dem(10_000, friction=False, dim=3), bench_dem(10_000, friction=True, dim=3)]
-        out["sph_3d"] = [bench_spheric2(0.045), bench_spheric2(0.03, steps=20)]
+        out["sph_3d"] = [bench_spheric2(0.045), bench_spheric2(0.025, steps=20)]
         out["sph_3d_cube"] = [bench_sph_3d(30_000), bench_sph_3d(30_000, speed=0.005)]
         out["gather_vs_scatter"] = bench_gather_scatter()
     if jax.devices()[0].platform == "gpu":  # issue 8's GPU target: 2-D SPH at one million particles
