@@ -5,6 +5,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jax_md import partition
 
 from jaxsph import neighbors as nb
@@ -62,13 +63,20 @@ def _same_rows(a, b, spec):
         assert np.all(w[kept.size:] == n) and np.all(kept < nf)
 
 
-def test_wall_rows_overflow_and_grow():
+@pytest.fixture(scope="module")
+def coarse_split():
+    """SPHERIC Test 2 at its coarsest spacing (2 708 particles, 224 fluid), its list functions and its split
+    list at the start."""
+    s = s2.build(override(s2.Spheric2Config(), {"dp": 0.15}))
+    fn = nb.make(s.model.spec)
+    return s, fn, fn.allocate(s.state0.pos)
+
+
+def test_wall_rows_overflow_and_grow(coarse_split):
     """Each part of the split list is sized from its own fullest row; one row or one slot too few sets that
     part's bit (nothing dropped silently), and ``grow`` grows the flagged part x GROWTH, keeping the others."""
-    s = s2.build(override(s2.Spheric2Config(), {"dp": 0.15}))
+    s, fn, b = coarse_split
     spec, pos = s.model.spec, s.state0.pos
-    fn = nb.make(spec)
-    b = fn.allocate(pos)
     n = pos.shape[0]
     counts = np.sum(np.asarray(b.wall_idx) < n, axis=1)
     used, fullest = int(np.sum(np.asarray(b.wall_rows) < n)), int(counts.max())
@@ -93,23 +101,23 @@ def test_wall_rows_overflow_and_grow():
     assert g(0) == dict(max_occupancy=150, cell_capacity=60, wall_capacity=75, wall_occupancy=45)
 
 
-def test_split_list_gives_the_full_width_rates():
+def test_split_list_gives_the_full_width_rates(coarse_split):
     """The step's rates (accelerations, density rates, pressures of fluid and dummy walls) with the split list
     equal those with every wall row at the full width (the list of ``cell_neighbor_list`` with jax-md's wall
-    mask) to float32 round-off, at a state moved off the lattice."""
-    s = s2.build(override(s2.Spheric2Config(), {"dp": 0.15}))
+    mask) to float32 round-off, at a state moved off the lattice (fluid moved by at most 0.4 skin, so both
+    lists, built at the start, hold every pair within the cutoff)."""
+    s, _, split = coarse_split
     spec, m = s.model.spec, s.model
-    pos = s.state0.pos + 0.2 * spec.skin * jax.random.normal(jax.random.PRNGKey(1), s.state0.pos.shape)
     fluid = np.asarray(s.consts.is_fluid)
-    pos = jnp.where(fluid[:, None], pos, s.state0.pos)
+    move = jnp.clip(0.1 * jax.random.normal(jax.random.PRNGKey(1), s.state0.pos.shape), -0.4, 0.4) * spec.skin
+    pos = s.state0.pos + jnp.where(fluid[:, None], move, 0.0)
     vel = jnp.where(fluid[:, None], jax.random.normal(jax.random.PRNGKey(2), pos.shape), 0.0)
     st = s.state0._replace(pos=pos, vel=vel)
     full = nb.cell_neighbor_list(nb.displacement_fn(spec), np.asarray(spec.box), spec.cutoff, spec.skin,
                                  spec.capacity_multiplier, nb._wall_mask(spec.wall_from))
-    split = nb.make(spec).allocate(pos)
     assert isinstance(split, nb.SplitNeighborList) and split.idx.shape[0] == spec.wall_from
     rates = jax.jit(lambda n_: m.rates(st, n_, s.params, s.consts))
-    ra, rb = rates(full.allocate(pos)), rates(split)
+    ra, rb = rates(full.allocate(s.state0.pos)), rates(split)
     for x, y in zip(ra, rb):
         x, y = np.asarray(x), np.asarray(y)
         np.testing.assert_allclose(y, x, rtol=0, atol=2e-6 * np.max(np.abs(x)))
