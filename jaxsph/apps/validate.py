@@ -34,13 +34,16 @@ def _result(case, metric, error, tol, setup, res, **extra):
 def floor_pressures(setup, state):
     """{method: (K,) pressure (Pa)} on the floor of a hydrostatic tank read by each method of
     ``observables.pressure_probe`` (one jit for all) at the points y = 0 whose whole kernel support lies over the
-    floor away from the side walls (x from 2h to width - 2h, one per spacing; in 3-D along the tank's mid-line)."""
+    floor away from the side walls (x from 2h to width - 2h, one per spacing; in 3-D along the tank's mid-line);
+    empty arrays where the tank is too narrow for one such point."""
     ph = setup.model.physics
     f = np.asarray(setup.consts.is_fluid)
     x0 = np.asarray(setup.state0.pos, float)[f].min(0) - np.asarray(setup.meta["origin"]) - 0.5 * ph.dp
     x1 = np.asarray(setup.state0.pos, float)[f].max(0) - np.asarray(setup.meta["origin"]) + 0.5 * ph.dp
     r = ph.cutoff
     xs = np.arange(x0[0] + r, x1[0] - r + 1e-9, ph.dp)
+    if not len(xs):
+        return {m: np.zeros(0) for m in PROBES}
     pts = np.zeros((len(xs), ph.dim))
     pts[:, 0] = xs
     if ph.dim == 3:
@@ -86,11 +89,13 @@ def validate_hydrostatic(overrides=None, progress=False):
     err_bot = abs(p_bot - p_bot_ref) / scale
     floor_ref = float(hydrostatic.compressible_pressure(s.model.physics.eos, s.params, H, 0.0))
     floor = floor_pressures(s, res.state)
-    err_floor = {m: float(np.max(np.abs(v - floor_ref)) / scale) for m, v in floor.items()}
+    # a tank narrower than two kernel supports has no floor point clear of the side walls: no floor reading
+    err_floor = {m: float(np.max(np.abs(v - floor_ref)) / scale) if v.size else None for m, v in floor.items()}
+    floor_mean = float(np.mean(floor[cfg.pressure_probe])) if floor[cfg.pressure_probe].size else None
     extra = dict(v_max=vmax, v_max_tolerance=vlim, error_incompressible=err_inc, surface_depth_m=D,
                  error_bottom=err_bot, bottom_pressure_pa=p_bot, bottom_pressure_ref_pa=p_bot_ref, dim=cfg.dim,
                  pressure_probe=cfg.pressure_probe, error_bottom_wall=err_floor[cfg.pressure_probe],
-                 error_bottom_wall_by_probe=err_floor, bottom_wall_pressure_pa=float(np.mean(floor[cfg.pressure_probe])),
+                 error_bottom_wall_by_probe=err_floor, bottom_wall_pressure_pa=floor_mean,
                  bottom_wall_pressure_ref_pa=floor_ref)
     if cfg.dim == 3:
         out = _result("hydrostatic", "|mean P - mean P_ref| / (rho0 g H) over the bottom fluid row (3-D tank), "
