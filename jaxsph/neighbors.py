@@ -27,8 +27,8 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import dataclasses as jmd_dataclasses
-from jax_md import partition, space
+from jaxsph._jax_md import dataclasses as jmd_dataclasses
+from jaxsph._jax_md import partition, space
 
 from jaxsph.flags import Flag, SimulationError
 

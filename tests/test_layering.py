@@ -58,3 +58,19 @@ def test_the_library_imports_have_no_cycle():
     for n in sorted(graph):
         if n not in state:
             visit(n)
+
+
+def test_jaxsph_loads_three_jax_md_modules_and_a_later_import_jax_md_is_the_real_package():
+    """``jaxsph._jax_md``: the CLI's import loads jax-md's partition, space and dataclasses without the package's
+    ``__init__`` (no energy, rigid_body, nn modules); the user's later ``import jax_md`` is the whole package and
+    shares those module objects."""
+    import subprocess
+    import sys
+    code = ("import sys, jaxsph.cli\n"
+            "loaded = sorted(k for k in sys.modules if k.startswith('jax_md'))\n"
+            "import jax_md, jaxsph.neighbors\n"
+            "print(loaded, jax_md.partition is jaxsph.neighbors.partition, hasattr(jax_md, 'energy'))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split("\n")[0] == ("['jax_md.dataclasses', 'jax_md.partition', 'jax_md.space', 'jax_md.util'] "
+                                        "True True"), out.stdout

@@ -47,7 +47,7 @@ from typing import Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import space
+from jaxsph._jax_md import space
 
 from jaxsph.config import ConfigError
 from jaxsph.dem import contact as cl

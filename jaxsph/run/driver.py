@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jax_md.partition import PartitionError
+from jaxsph._jax_md import partition as jmd_partition
 from tqdm import tqdm  # the console bar (tqdm.auto warns in a notebook without ipywidgets)
 
 from jaxsph import neighbors as nb
@@ -298,7 +298,7 @@ def _load_restart(path, template: Carry, fn, spec):
         if split else {}
     nbrs = dataclasses.replace(nbrs, idx=jnp.asarray(z["nbrs.idx"]),
                                reference_position=jnp.asarray(z["nbrs.reference_position"], state.pos.dtype),
-                               error=PartitionError(jnp.asarray(z["nbrs.error"])), **stored)
+                               error=jmd_partition.PartitionError(jnp.asarray(z["nbrs.error"])), **stored)
     obs = {k[4:]: z[k] for k in z if k.startswith("obs.")}
     carry = Carry(state, nbrs, health, jnp.asarray(z["k"]), jnp.zeros((), bool))
     return carry, ([obs] if obs else []), int(z["regrows"])

@@ -14,7 +14,7 @@ import dataclasses
 from typing import Callable, NamedTuple, Optional
 
 import jax.numpy as jnp
-from jax_md import space
+from jaxsph._jax_md import space
 
 from jaxsph import eos
 from jaxsph.flags import Flag, combine
