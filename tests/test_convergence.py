@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from jaxsph.apps import convergence as C
+from jaxsph.apps import measured as M
 from jaxsph.config import override
 from jaxsph.scenes import hydrostatic
 
@@ -20,13 +21,13 @@ def test_observed_order_is_log2_of_successive_error_ratios():
 
 def test_moving_average_arrival_and_first_peak():
     t = np.arange(0.0, 10.0, 0.01)
-    np.testing.assert_allclose(C.moving_average(t, np.full_like(t, 3.0), 0.1), 3.0)  # edges renormalised
+    np.testing.assert_allclose(M.moving_average(t, np.full_like(t, 3.0), 0.1), 3.0)  # edges renormalised
     p = np.where(t >= 2.0, 1.0, 0.0) + np.where((t >= 2.2) & (t < 2.3), 1.0, 0.0)
-    f = C.moving_average(t, p, 0.1)
-    assert C.arrival(t, p) == pytest.approx(2.0)
-    assert abs(C.arrival(t, f) - 2.0) <= 0.05  # a centred window moves a step by at most half its width
-    assert C.first_peak(t, p, 2.0) == pytest.approx(2.0)
-    assert C.first_peak(t, f, C.arrival(t, f)) == pytest.approx(2.0)  # the 0.1-wide bump survives a 0.1 filter
+    f = M.moving_average(t, p, 0.1)
+    assert M.arrival(t, p) == pytest.approx(2.0)
+    assert abs(M.arrival(t, f) - 2.0) <= 0.05  # a centred window moves a step by at most half its width
+    assert M.first_peak(t, p, 2.0) == pytest.approx(2.0)
+    assert M.first_peak(t, f, M.arrival(t, f)) == pytest.approx(2.0)  # the 0.1-wide bump survives a 0.1 filter
 
 
 @pytest.mark.parametrize("eos_kind", ["tait", "linear"])

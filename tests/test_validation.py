@@ -1,6 +1,6 @@
 """The validation cases of issue 2 at the resolutions the default suite runs (tolerances as in the issue)."""
 
-from jaxsph.apps import validate
+from jaxsph.apps import measured, validate
 
 
 def test_hydrostatic_pressure_within_2_percent():
@@ -25,5 +25,5 @@ def test_poiseuille_against_series_solution():
 
 
 def test_reference_reader():
-    ref = validate.reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
+    ref = measured.reference_csv("martin_moyce_1952_table2_n2_2_front.csv")
     assert ref["T"][0] == 0.0 and ref["Z"][0] == 1.0 and len(ref["T"]) > 10

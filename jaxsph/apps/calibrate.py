@@ -58,7 +58,7 @@ import optax
 from jaxsph import gradients as G
 from jaxsph import neighbors as nb
 from jaxsph import observables as ob
-from jaxsph.apps.validate import reference_csv
+from jaxsph.apps.measured import reference_csv
 from jaxsph.config import ConfigError, override, setting, to_dict
 from jaxsph.flags import SimulationError
 from jaxsph.integrate import choose_dt

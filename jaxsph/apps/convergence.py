@@ -46,9 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsph.apps.measured import (ARRIVAL_P, BAND, BUCHNER_H, FILTER_T, LOBOVSKY_H, MM_A, PEAK_WINDOW_T,  # noqa: F401
-                                  PRESSURE_SETUPS, PRESSURE_T_END, arrival, back_wall_height, dam_break_rows,
-                                  first_peak, moving_average, pressure_row, reference_csv, relative_rms)
+from jaxsph.apps.measured import (BUCHNER_H, LOBOVSKY_H, MM_A, dam_break_rows,
+                                  pressure_row, reference_csv, relative_rms)
 from jaxsph.apps.validate import validate_hydrostatic, validate_poiseuille
 from jaxsph.config import ConfigError, override
 from jaxsph.flags import SimulationError

@@ -15,7 +15,7 @@ import numpy as np
 
 from jaxsph import eos
 from jaxsph.apps import measured as M
-from jaxsph.apps.measured import REFERENCE, front_errors, reference_csv, relative_rms  # noqa: F401
+from jaxsph.apps.measured import front_errors, reference_csv
 from jaxsph.config import override
 from jaxsph.flags import Flag
 from jaxsph.observables import PROBES, pressure_probe
