@@ -33,7 +33,7 @@ from jaxsph.apps import validate as v
 from jaxsph.apps.bench import bench
 from jaxsph.apps.calibrate import CalibrationConfig, calibrate
 from jaxsph.apps.dem_validate import sweep_dem_bounce, validate_dem_impact
-from jaxsph.apps.energy_budget import _git_commit as git_commit
+from jaxsph.apps.provenance import cpu_model, git_commit
 from jaxsph.apps.energy_budget import energy_budget_study
 from jaxsph.apps.waterfall_study import (SENSITIVITIES, SPINUP_S, TRANSIENT_S, WINDOW_S, run_waterfall,
                                          sweep_waterfall)
@@ -256,7 +256,7 @@ def cmd_validate(args):
                 "failed": [r["case"] for r in results if not r["passed"]], "skipped": skipped,
                 "wall_time_s": round(time.perf_counter() - t0, 1), "command": command,
                 "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-                "git_commit": git_commit(), "cpu_model": convergence.cpu_model()}
+                "git_commit": git_commit(), "cpu_model": cpu_model()}
     if args.include_slow:
         raise ConfigError("--include-slow: only with 'validate all'")
     if args.case not in cases:

@@ -14,7 +14,7 @@ import datetime
 import subprocess
 from pathlib import Path
 
-from jaxsph.apps.convergence import cpu_model
+from jaxsph.apps.provenance import cpu_model
 from jaxsph.apps.dem_validate import BENCH_CONTACT_LIST, bench_dem
 from jaxsph.io.atomic import write_json
 

@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from jaxsph.apps.column_collapse import column_collapse, write  # noqa: E402
-from jaxsph.apps.convergence import cpu_model  # noqa: E402
+from jaxsph.apps.provenance import cpu_model  # noqa: E402
 
 
 def _commit():

@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from jaxsph.apps.convergence import cpu_model  # noqa: E402
+from jaxsph.apps.provenance import cpu_model  # noqa: E402
 from jaxsph.io.atomic import write_json  # noqa: E402
 
 

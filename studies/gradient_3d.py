@@ -9,7 +9,6 @@ The loss is mean_t x_front(t) / a over ``--steps`` steps of the Martin & Moyce c
 
 import argparse
 import datetime
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -18,7 +17,7 @@ import jax
 
 from jaxsph import enable_x64
 from jaxsph import gradients as G
-from jaxsph.apps.convergence import cpu_model
+from jaxsph.apps.provenance import cpu_model, git_commit
 from jaxsph.config import override
 from jaxsph.io.atomic import write_json
 from jaxsph.scenes import dam_break
@@ -50,12 +49,11 @@ def main(argv=None):
         fd = G.central_fd(f, theta, k, args.eps)
         rows.append({"parameter": k, "autodiff": float(grad[k]), "central_fd": fd,
                      "relative_difference": abs(float(grad[k]) - fd) / abs(fd)})
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     data = {"scene": "dam_break", "dim": 3, "dp": cfg.dp, "n_particles": int(s.state0.pos.shape[0]),
             "n_steps": args.steps, "loss": float(value), "fd_relative_step": args.eps, "rows": rows,
             "grad_wall_s_with_compile": t_grad, "dtype": "float64",
             "command": "PYTHONPATH=. python studies/gradient_3d.py " + " ".join(sys.argv[1:] if argv is None else argv),
-            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "commit": commit,
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "commit": git_commit(),
             "machine": cpu_model() + ", shared with other jobs"}
     write_json(OUT, data)
     for r in rows:

@@ -12,7 +12,7 @@ from pathlib import Path
 import jax
 
 from jaxsph.apps.bench import bench_spheric2
-from jaxsph.apps.convergence import cpu_model
+from jaxsph.apps.provenance import cpu_model
 from jaxsph.io.atomic import write_json
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -28,7 +28,7 @@ import numpy as np
 from jax import lax
 
 from jaxsph import neighbors as nb
-from jaxsph.apps.convergence import cpu_model
+from jaxsph.apps.provenance import cpu_model
 from jaxsph.config import override
 from jaxsph.io.atomic import write_json
 from jaxsph.scenes import spheric2 as s2

@@ -29,7 +29,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxsph.apps import validate as v  # noqa: E402
-from jaxsph.apps.convergence import cpu_model  # noqa: E402
+from jaxsph.apps.provenance import cpu_model  # noqa: E402
 from jaxsph.io.atomic import to_jsonable, write_json  # noqa: E402
 
 OUT = ROOT / "studies" / "results"

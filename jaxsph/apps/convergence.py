@@ -39,13 +39,12 @@ Cases and references (``jaxsph/data/reference``, units and time axes in its READ
 from __future__ import annotations
 
 import math
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
+from jaxsph.apps.provenance import cpu_model
 from jaxsph.apps.measured import (BUCHNER_H, LOBOVSKY_H, MM_A, dam_break_rows,
                                   pressure_row, reference_csv, relative_rms)
 from jaxsph.apps.validate import validate_hydrostatic, validate_poiseuille
@@ -112,19 +111,6 @@ def poiseuille_row(dp, overrides=None):
 
 
 # ------------------------------------------------------------------------------------------- the study
-def cpu_model() -> str:
-    """"<CPU model>, <n> cores" from /proc/cpuinfo (Linux), or the platform's processor string."""
-    name = None
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{name or platform.processor() or 'unknown CPU'}, {os.cpu_count()} cores"
-
-
 def check_overrides(overrides: dict, cases) -> None:
     """Refuse (ConfigError, before any run) a setting that one of ``cases``' scenes does not have or accept: a
     setting of the study applies to every case, so a failure inside the first run would hide it as a failed row."""

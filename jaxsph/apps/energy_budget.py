@@ -15,7 +15,6 @@ and XSPH); (d) the cost of the diagnostics (the waterfall's step rate with them 
 from __future__ import annotations
 
 import datetime
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -23,7 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxsph.apps.convergence import cpu_model
+from jaxsph.apps.provenance import cpu_model, git_commit
 from jaxsph.apps.waterfall_study import make_config, run_waterfall
 from jaxsph.io import write_json
 from jaxsph.observables import energy_budget
@@ -103,19 +102,10 @@ def diagnostics_cost(overrides: dict, n_steps: int = 600, repeats: int = 3) -> d
                 wall_time_on_s=times[True], median_off_s=off, median_on_s=on, on_over_off=on / off)
 
 
-def _git_commit() -> str:
-    try:
-        root = Path(__file__).resolve().parents[2]
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def _provenance(quick=False) -> dict:
     return {"command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            "git_commit": _git_commit(), "cpu_model": cpu_model(), "quick": quick}
+            "git_commit": git_commit(), "cpu_model": cpu_model(), "quick": quick}
 
 
 def waterfall_runs(cases=({"dp": 0.025, "t_end": 2.2}, {}), out_dir=None, run_dir=None, log=print) -> dict:
